@@ -1,0 +1,132 @@
+"""Networks with a leading member axis.
+
+Every weight has shape [members, ...] and every activation [members, batch, features], so one
+`baddbmm` runs all members at once. Members are seeds (seed-vectorized runs) and, for the
+critic, seeds x twins. A plain single-seed run is simply members = 1.
+
+Each member is initialized from its own seed's generator, so a K-seed run starts from exactly
+the parameters of K single-seed runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class EnsembleLinear(nn.Module):
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features))
+
+    @torch.no_grad()
+    def reset_member(self, member: int, generator: torch.Generator, zero: bool = False):
+        """PyTorch's nn.Linear default: U(-1/sqrt(in), 1/sqrt(in)) for weight and bias."""
+        if zero:
+            self.weight[member].zero_()
+            self.bias[member].zero_()
+            return
+        bound = 1.0 / math.sqrt(self.in_features)
+        w = torch.empty(self.out_features, self.in_features).uniform_(-bound, bound,
+                                                                      generator=generator)
+        self.weight[member].copy_(w.t())
+        self.bias[member, 0].uniform_(-bound, bound, generator=generator)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleMLP(nn.Module):
+    """in -> hidden -> hidden -> out, ReLU, with a member axis."""
+
+    def __init__(self, members: int, in_features: int, out_features: int, hidden: int,
+                 zero_last: bool = False):
+        super().__init__()
+        self.layers = nn.ModuleList([
+            EnsembleLinear(members, in_features, hidden),
+            EnsembleLinear(members, hidden, hidden),
+            EnsembleLinear(members, hidden, out_features),
+        ])
+        self.zero_last = zero_last
+
+    def reset_member(self, member: int, generator: torch.Generator):
+        for i, layer in enumerate(self.layers):
+            layer.reset_member(member, generator, zero=self.zero_last and i == 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = F.relu(self.layers[0](x))
+        x = F.relu(self.layers[1](x))
+        return self.layers[2](x)
+
+
+class TwinCritic(nn.Module):
+    """Twin Q(s, a) batched as 2K members of one MLP (member index = 2*seed + twin)."""
+
+    def __init__(self, seeds: int, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.seeds = seeds
+        self.net = EnsembleMLP(2 * seeds, obs_dim + act_dim, 1, hidden)
+
+    def reset_member(self, seed_index: int, generator: torch.Generator):
+        for twin in range(2):
+            self.net.reset_member(2 * seed_index + twin, generator)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """[K, B, ·] inputs -> [K, 2, B] Q values."""
+        k, b, _ = obs.shape
+        x = torch.cat([obs, act], dim=-1)
+        x = x.unsqueeze(1).expand(k, 2, b, x.shape[-1]).reshape(2 * k, b, x.shape[-1])
+        return self.net(x).view(k, 2, b)
+
+
+def bounded_gaussian(raw: torch.Tensor, mean_bound: float, std_min: float, std_max: float):
+    """Split raw output into a bounded mean and std (Table D1: mean in [-30, 30], std in
+    (0.1, 10)). mean = b*tanh(m/b); std = lo + (hi-lo)*tanh(softplus(s)/(hi-lo)), a softplus
+    squashed into (lo, hi) that is close to lo + softplus(s) away from the upper bound."""
+    m, s = raw.chunk(2, dim=-1)
+    mean = mean_bound * torch.tanh(m / mean_bound)
+    span = std_max - std_min
+    std = std_min + span * torch.tanh(F.softplus(s) / span)
+    return mean, std
+
+
+def gaussian_kl(mean_p, std_p, mean_q, std_q) -> torch.Tensor:
+    """KL(p || q) of diagonal Gaussians, summed over the last axis, in nats."""
+    var_ratio = (std_p / std_q).pow(2)
+    mahalanobis = ((mean_p - mean_q) / std_q).pow(2)
+    return 0.5 * (var_ratio + mahalanobis - 1.0 - var_ratio.log()).sum(-1)
+
+
+class SquashedGaussianPolicy(nn.Module):
+    """pi(a|x): tanh-squashed Gaussian, log-std clipped to [log_std_min, log_std_max]."""
+
+    def __init__(self, seeds: int, in_dim: int, act_dim: int, hidden: int,
+                 log_std_min: float, log_std_max: float):
+        super().__init__()
+        self.net = EnsembleMLP(seeds, in_dim, 2 * act_dim, hidden)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+
+    def reset_member(self, member: int, generator: torch.Generator):
+        self.net.reset_member(member, generator)
+
+    def forward(self, x: torch.Tensor):
+        mean, log_std = self.net(x).chunk(2, dim=-1)
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def sample(self, x: torch.Tensor, noise: torch.Tensor):
+        """Reparameterized a = tanh(mean + std*noise) and log pi(a|x), summed over actions."""
+        mean, log_std = self(x)
+        u = mean + log_std.exp() * noise
+        action = torch.tanh(u)
+        # log N(u) - sum log(1 - tanh(u)^2), with the stable form 2(log2 - u - softplus(-2u)).
+        log_normal = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+        return action, (log_normal - log_det).sum(-1)
+
+    def deterministic(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self(x)[0])
