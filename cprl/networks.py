@@ -37,7 +37,9 @@ class EnsembleLinear(nn.Module):
         self.weight[member].copy_(w.t())
         self.bias[member, 0].uniform_(-bound, bound, generator=generator)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
+        if frozen:  # a constant of this loss: no gradient, and no weight-gradient compute
+            return torch.baddbmm(self.bias.detach(), x, self.weight.detach())
         return torch.baddbmm(self.bias, x, self.weight)
 
 
@@ -58,10 +60,10 @@ class EnsembleMLP(nn.Module):
         for i, layer in enumerate(self.layers):
             layer.reset_member(member, generator, zero=self.zero_last and i == 2)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = F.relu(self.layers[0](x))
-        x = F.relu(self.layers[1](x))
-        return self.layers[2](x)
+    def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
+        x = F.relu(self.layers[0](x, frozen))
+        x = F.relu(self.layers[1](x, frozen))
+        return self.layers[2](x, frozen)
 
 
 class TwinCritic(nn.Module):
@@ -76,12 +78,12 @@ class TwinCritic(nn.Module):
         for twin in range(2):
             self.net.reset_member(2 * seed_index + twin, generator)
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """[K, B, ·] inputs -> [K, 2, B] Q values."""
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, frozen: bool = False) -> torch.Tensor:
+        """[K, B, ·] inputs -> [K, 2, B] Q values. frozen: the critic is a constant."""
         k, b, _ = obs.shape
         x = torch.cat([obs, act], dim=-1)
         x = x.unsqueeze(1).expand(k, 2, b, x.shape[-1]).reshape(2 * k, b, x.shape[-1])
-        return self.net(x).view(k, 2, b)
+        return self.net(x, frozen).view(k, 2, b)
 
 
 def bounded_gaussian(raw: torch.Tensor, mean_bound: float, std_min: float, std_max: float):
@@ -130,3 +132,62 @@ class SquashedGaussianPolicy(nn.Module):
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self(x)[0])
+
+
+class GaussianEncoder(nn.Module):
+    """f(z|s): s -> 256 -> 256 -> 2*dz, bounded mean and std (Table D1)."""
+
+    def __init__(self, seeds: int, obs_dim: int, latent_dim: int, hidden: int,
+                 mean_bound: float, std_min: float, std_max: float):
+        super().__init__()
+        self.net = EnsembleMLP(seeds, obs_dim, 2 * latent_dim, hidden)
+        self.bounds = (mean_bound, std_min, std_max)
+
+    def reset_member(self, member: int, generator: torch.Generator):
+        self.net.reset_member(member, generator)
+
+    def forward(self, obs: torch.Tensor):
+        return bounded_gaussian(self.net(obs), *self.bounds)
+
+
+class LatentModel(nn.Module):
+    """q(z'|z, a): [z, a] -> 256 -> 256 -> 2*dz, residual mean z + Delta with the encoder's
+    bounds on Delta and std. The last layer starts at zero, so q starts as 'z' = z'."""
+
+    def __init__(self, seeds: int, latent_dim: int, act_dim: int, hidden: int,
+                 mean_bound: float, std_min: float, std_max: float):
+        super().__init__()
+        self.net = EnsembleMLP(seeds, latent_dim + act_dim, 2 * latent_dim, hidden,
+                               zero_last=True)
+        self.bounds = (mean_bound, std_min, std_max)
+
+    def reset_member(self, member: int, generator: torch.Generator):
+        self.net.reset_member(member, generator)
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor):
+        delta, std = bounded_gaussian(self.net(torch.cat([z, action], -1)), *self.bounds)
+        return z + delta, std
+
+
+class BilinearScore(nn.Module):
+    """log h(z_t, a_t, z_t+1) = z_t+1^T W [z_t; a_t], W: dz x (dz + da) (CPC-style)."""
+
+    def __init__(self, seeds: int, latent_dim: int, act_dim: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(seeds, latent_dim + act_dim, latent_dim))
+
+    @torch.no_grad()
+    def reset_member(self, member: int, generator: torch.Generator):
+        bound = 1.0 / math.sqrt(self.weight.shape[1])
+        self.weight[member].uniform_(-bound, bound, generator=generator)
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor):
+        """All-pairs logits [K, B, B]: entry (i, j) scores anchor (z_i, a_i) against z'_j."""
+        anchors = torch.bmm(torch.cat([z, action], -1), self.weight)  # [K, B, dz]
+        return torch.bmm(anchors, z_next.transpose(1, 2))
+
+
+def info_nce(logits: torch.Tensor) -> torch.Tensor:
+    """NCE_i = logit_ii - logsumexp_j logit_ij (paper's log h/(h+U), Eq. B6); <= 0, and
+    -log B at chance. [K, B, B] -> [K, B]."""
+    return logits.diagonal(dim1=1, dim2=2) - torch.logsumexp(logits, dim=2)

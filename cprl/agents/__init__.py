@@ -1,0 +1,1 @@
+"""Agents: one SAC core (`sac.py`) and one small module per method."""

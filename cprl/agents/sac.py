@@ -1,0 +1,232 @@
+"""The one SAC core that every method builds on (paper Algorithm C1, Eq. C2-C6).
+
+A method subclasses `SAC` and overrides only its own terms:
+
+- `build_representation()`  extra networks (encoder, model, score) and dual variables
+- `policy_input(obs, noise)`  what pi sees: the state for SAC, a latent z for encoder methods
+- `represent(batch)`        per-transition quantities for one update (z', KL, NCE, ...)
+- `shaped_reward(batch, rep)`  the reward inside the critic target (Eq. B11 for CPRL)
+- `target_bonus / actor_bonus`  extra terms of the target and the actor loss (LZ-SAC)
+- `representation_loss(rep)`  extra terms of the actor loss (Eq. C5)
+- `dual_loss(rep)`           losses of the Lagrange multipliers (Eq. C7-C8)
+
+Shapes: every tensor carries a leading seed axis K (K = 1 for a plain run), then the batch.
+Losses are summed over seeds of per-seed means, so each seed's gradient equals its separate
+run's gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from cprl.config import Config
+from cprl.networks import SquashedGaussianPolicy, TwinCritic
+from cprl.rng import SeedStreams
+
+
+@dataclass
+class Batch:
+    obs_pair: torch.Tensor  # [K, 2B, obs]: s for the first B rows, s' for the last B
+    action: torch.Tensor  # [K, B, act], in [-1, 1]
+    reward: torch.Tensor  # [K, B], raw env reward
+    terminated: torch.Tensor  # [K, B], 1.0 only for true terminations
+    extras: dict = field(default_factory=dict)  # method-specific (e.g. action histories)
+
+    @property
+    def obs(self) -> torch.Tensor:
+        return self.obs_pair[:, : self.action.shape[1]]
+
+    @property
+    def next_obs(self) -> torch.Tensor:
+        return self.obs_pair[:, self.action.shape[1]:]
+
+    @classmethod
+    def from_parts(cls, obs, action, reward, terminated, next_obs, **extras) -> Batch:
+        return cls(torch.cat([obs, next_obs], 1), action, reward, terminated, dict(extras))
+
+
+@dataclass
+class Representation:
+    """What `represent` hands to the rest of the update."""
+
+    next_policy_input: torch.Tensor  # input of pi at s' (the state, or z' ~ f(.|s'))
+    terms: dict = field(default_factory=dict)  # method terms, e.g. kl, nce: [K, B]
+
+
+def _fused_adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # fused Adam unavailable for this device/dtype
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+class SAC(nn.Module):
+    name = "sac"
+    description = "Soft actor-critic: pi(a|s), twin Q(s,a), learned temperature"
+    # Config keys this method reads beyond the SAC core (a sweep grid may only vary those).
+    method_keys: tuple[str, ...] = ()
+    # Train-log columns this method fills (others are left empty).
+    logs: tuple[str, ...] = ()
+
+    def __init__(self, cfg: Config, obs_dim: int, act_dim: int, seeds: list[int],
+                 device: torch.device):
+        super().__init__()
+        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        self.seeds, self.n_seeds, self.device = list(seeds), len(seeds), device
+        self.target_entropy = (-float(act_dim) if cfg.target_entropy is None
+                               else cfg.target_entropy)
+        k, h = self.n_seeds, cfg.hidden_size
+
+        self.critic = TwinCritic(k, obs_dim, act_dim, h)
+        self.critic_target = TwinCritic(k, obs_dim, act_dim, h)
+        self.build_representation()
+        self.policy = SquashedGaussianPolicy(k, self.policy_input_dim, act_dim, h,
+                                             cfg.log_std_min, cfg.log_std_max)
+        self.log_temperature = nn.Parameter(torch.full((k,), math.log(cfg.init_temperature)))
+
+        for member, seed in enumerate(self.seeds):  # each seed from its own generator
+            generator = torch.Generator().manual_seed(seed)
+            for net in self.init_order():
+                net.reset_member(member, generator)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.to(device)
+
+        self.critic_optim = _fused_adam(self.critic.parameters(), cfg.critic_lr, device)
+        self.actor_optim = _fused_adam(
+            list(self.policy.parameters()) + list(self.representation_parameters()),
+            cfg.actor_lr, device)
+        self.dual_optim = torch.optim.Adam(
+            [{"params": [self.log_temperature], "lr": cfg.temperature_lr},
+             {"params": list(self.dual_parameters()), "lr": cfg.dual_lr}])
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+
+    # ----- hooks: SAC's own choices; methods override these -----
+    policy_input_dim = property(lambda self: self.obs_dim)
+
+    def build_representation(self) -> None:
+        """SAC has no encoder, model or score."""
+
+    def init_order(self) -> list[nn.Module]:
+        """Networks in the order their members are initialized from the seed's generator."""
+        return [self.critic, self.policy]
+
+    def representation_parameters(self):
+        return []
+
+    def dual_parameters(self):
+        return []
+
+    def policy_input(self, obs: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        return obs
+
+    def latent_noise_dim(self) -> int:
+        return 0
+
+    def represent(self, batch: Batch, streams: SeedStreams) -> Representation:
+        return Representation(next_policy_input=batch.next_obs)
+
+    def shaped_reward(self, batch: Batch, rep: Representation) -> torch.Tensor:
+        return self.cfg.reward_scale * batch.reward  # SPEC 3: y uses 0.1 r
+
+    def target_bonus(self, batch: Batch, next_action: torch.Tensor) -> torch.Tensor | float:
+        return 0.0
+
+    def actor_bonus(self, batch: Batch, next_action: torch.Tensor) -> torch.Tensor | float:
+        return 0.0
+
+    def representation_loss(self, rep: Representation) -> torch.Tensor | float:
+        return 0.0
+
+    def dual_loss(self, rep: Representation) -> torch.Tensor | float:
+        return 0.0
+
+    def clamp_duals(self) -> None:
+        """Keep log-parameterized multipliers inside [dual_min, dual_max]."""
+
+    def dual_values(self) -> dict[str, torch.Tensor]:
+        return {}
+
+    # ----- acting -----
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, streams: SeedStreams | None) -> torch.Tensor:
+        """obs [K, N, obs] -> actions in [-1, 1]. streams=None: the deterministic policy
+        (tanh of the mean, on the encoder mean) used for evaluation."""
+        if streams is None:
+            return self.policy.deterministic(self.policy_input(obs, None))
+        n = obs.shape[1]
+        latent_noise = (streams.normal(n, self.latent_noise_dim())
+                        if self.latent_noise_dim() else None)
+        x = self.policy_input(obs, latent_noise)
+        action, _ = self.policy.sample(x, streams.normal(n, self.act_dim))
+        return action
+
+    # ----- one gradient step: Algorithm C1 lines 5-9 -----
+    def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        rep = self.represent(batch, streams)
+        next_action, next_log_prob = self.policy.sample(
+            rep.next_policy_input, streams.normal(batch.obs.shape[1], self.act_dim))
+        temperature = self.log_temperature.detach().exp().unsqueeze(-1)  # epsilon, [K, 1]
+
+        # Critic, Eq. C2-C3: y = r* + gamma (1 - d) (min_i Qbar_i(s', a') - eps log pi(a'|z'))
+        with torch.no_grad():
+            q_next = self.critic_target(batch.next_obs, next_action).min(dim=1).values
+            soft_value = q_next - temperature * next_log_prob
+            soft_value = soft_value + temperature * self.target_bonus(batch, next_action)
+            target = (self.shaped_reward(batch, rep)
+                      + cfg.gamma * (1.0 - batch.terminated) * soft_value)
+        q = self.critic(batch.obs, batch.action)  # [K, 2, B]
+        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(-1).sum(1)  # per seed, [K]
+        self.critic_optim.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_optim.step()
+
+        # Actor (+ encoder, model, score), Eq. C5 with the RPC index shift (states s'):
+        # L = mean[eps log pi(a'|z') - min_i Q_i(s', a')] + the method's terms.
+        q_pi = self.critic(batch.next_obs, next_action, frozen=True).min(dim=1).values
+        policy_loss = (temperature * next_log_prob - q_pi
+                       - temperature * self.actor_bonus(batch, next_action)).mean(-1)
+        actor_loss = policy_loss + self.representation_loss(rep)  # [K]
+        self.actor_optim.zero_grad(set_to_none=True)
+        actor_loss.sum().backward()
+        self.actor_optim.step()
+
+        # Temperature (SAC) and the method's multipliers (Eq. C7-C8), log-parameterized.
+        entropy_gap = (next_log_prob.detach() + self.target_entropy).mean(-1)
+        temperature_loss = -self.log_temperature.exp() * entropy_gap
+        self.dual_optim.zero_grad(set_to_none=True)
+        (temperature_loss + self.dual_loss(rep)).sum().backward()
+        self.dual_optim.step()
+        self.clamp_duals()
+
+        # Target critic EMA, Eq. C6.
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+
+        metrics = {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(),
+                   "entropy_coef": temperature.squeeze(-1)}
+        for name, value in rep.terms.items():
+            if name in self.logs:
+                metrics[name] = value.detach().mean(-1)
+        metrics.update(self.dual_values())
+        return metrics
+
+    # ----- checkpoints -----
+    def checkpoint_state(self) -> dict:
+        return {"modules": self.state_dict(),
+                "critic_optim": self.critic_optim.state_dict(),
+                "actor_optim": self.actor_optim.state_dict(),
+                "dual_optim": self.dual_optim.state_dict()}
+
+    def load_checkpoint_state(self, state: dict) -> None:
+        self.load_state_dict(state["modules"])
+        self.critic_optim.load_state_dict(state["critic_optim"])
+        self.actor_optim.load_state_dict(state["actor_optim"])
+        self.dual_optim.load_state_dict(state["dual_optim"])

@@ -1,0 +1,164 @@
+"""Replay buffer that stores every observation once.
+
+Slot p holds a transition (s_p, a_p, r_p, terminated_p). Its next state is the observation in
+slot p+1, except when the transition ended its episode (termination or time-limit truncation):
+then s' is the episode's final observation, which lives in a small side ring `final_obs`.
+Storage is float32, allocated with `torch.empty` so pages are only touched as they fill.
+
+Terminations and truncations are kept apart: only `terminated` zeroes the bootstrap; a
+truncated transition bootstraps from its stored final observation.
+
+Every array has a leading seed axis K; all seeds add one transition per env step, so they share
+the write position.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from cprl.agents.sac import Batch
+from cprl.rng import SeedStreams
+
+
+class ReplayBuffer:
+    def __init__(self, n_seeds: int, capacity: int, obs_dim: int, act_dim: int,
+                 device: torch.device):
+        if capacity < 2:
+            raise ValueError("buffer_size must be >= 2")
+        self.k, self.capacity, self.obs_dim, self.act_dim = n_seeds, capacity, obs_dim, act_dim
+        self.device = device
+        k, c = n_seeds, capacity
+        self.obs = torch.empty(k, c, obs_dim, dtype=torch.float32)
+        self.action = torch.empty(k, c, act_dim, dtype=torch.float32)
+        self.reward = torch.empty(k, c, dtype=torch.float32)
+        self.terminated = torch.empty(k, c, dtype=torch.float32)
+        self.ended = torch.zeros(k, c, dtype=torch.bool)  # terminated or truncated
+        self.final_ref = torch.zeros(k, c, dtype=torch.int64)  # absolute index in final ring
+        self.step_in_episode = torch.empty(k, c, dtype=torch.int32)
+        # Side ring of final observations, grown on demand; entry n lives at n % its size.
+        self.final_obs = torch.empty(64, obs_dim, dtype=torch.float32)
+        self.final_step = torch.full((64,), -1, dtype=torch.int64)  # total step it belongs to
+        self.final_count = 0
+        self.head = 0  # next slot to write
+        self.total = 0  # transitions ever added (per seed)
+
+    # ----- writing -----
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+            terminated: np.ndarray, truncated: np.ndarray, next_obs: np.ndarray,
+            step_in_episode: np.ndarray) -> None:
+        """One env step for every seed: arrays with leading axis K."""
+        p, c = self.head, self.capacity
+        self.obs[:, p] = torch.as_tensor(obs, dtype=torch.float32)
+        self.action[:, p] = torch.as_tensor(action, dtype=torch.float32)
+        self.reward[:, p] = torch.as_tensor(reward, dtype=torch.float32)
+        self.terminated[:, p] = torch.as_tensor(terminated, dtype=torch.float32)
+        self.step_in_episode[:, p] = torch.as_tensor(step_in_episode, dtype=torch.int32)
+        ended = np.logical_or(terminated, truncated)
+        self.ended[:, p] = torch.as_tensor(ended)
+        nxt = (p + 1) % c
+        for k in range(self.k):
+            if ended[k]:
+                self.final_ref[k, p] = self._store_final(next_obs[k])
+            else:  # written now so this transition is sampleable at once; the next add
+                self.obs[k, nxt] = torch.as_tensor(next_obs[k], dtype=torch.float32)
+        self.head = nxt
+        self.total += 1
+
+    def _store_final(self, obs: np.ndarray) -> int:
+        n = self.final_count
+        size = self.final_obs.shape[0]
+        # The entry we would overwrite is still needed while its transition is in the ring.
+        owner = int(self.final_step[n % size])
+        if owner >= 0 and owner > self.total - self.capacity:
+            self._grow_final_ring()
+            size = self.final_obs.shape[0]
+        self.final_obs[n % size] = torch.as_tensor(obs, dtype=torch.float32)
+        self.final_step[n % size] = self.total
+        self.final_count += 1
+        return n
+
+    def _grow_final_ring(self) -> None:
+        old_obs, old_step = self.final_obs, self.final_step
+        old, new = old_obs.shape[0], 2 * old_obs.shape[0]
+        self.final_obs = torch.empty(new, self.obs_dim, dtype=torch.float32)
+        self.final_step = torch.full((new,), -1, dtype=torch.int64)
+        live = torch.arange(max(0, self.final_count - old), self.final_count)
+        self.final_obs[live % new] = old_obs[live % old]
+        self.final_step[live % new] = old_step[live % old]
+
+    # ----- reading -----
+    def __len__(self) -> int:
+        """Sampleable transitions. When full, slot `head` already holds the newest s' in
+        place of the oldest s, so that oldest transition is no longer sampleable."""
+        return self.total if self.total < self.capacity else self.capacity - 1
+
+    def oldest_slot(self) -> int:
+        return 0 if self.total < self.capacity else (self.head + 1) % self.capacity
+
+    def sample_slots(self, batch_size: int, streams: SeedStreams) -> torch.Tensor:
+        """[K, B] slot indices, uniform over sampleable transitions, from each seed's stream."""
+        offsets = streams.integers(len(self), batch_size).cpu()
+        return (self.oldest_slot() + offsets) % self.capacity
+
+    def sample(self, batch_size: int, streams: SeedStreams) -> Batch:
+        slots = self.sample_slots(batch_size, streams)
+        return self.gather(slots)
+
+    def gather(self, slots: torch.Tensor) -> Batch:
+        k, c = self.k, self.capacity
+        rows = slots + (torch.arange(k) * c).unsqueeze(1)  # flat [K*C] indices
+        flat_rows = rows.reshape(-1)
+        obs_flat = self.obs.view(k * c, self.obs_dim)
+        cur = obs_flat.index_select(0, flat_rows)
+        nxt_rows = (slots + 1) % c + (torch.arange(k) * c).unsqueeze(1)
+        nxt = obs_flat.index_select(0, nxt_rows.reshape(-1))
+        ended = self.ended.view(-1).index_select(0, flat_rows)
+        if bool(ended.any()):
+            ref = self.final_ref.view(-1).index_select(0, flat_rows) % self.final_obs.shape[0]
+            finals = self.final_obs.index_select(0, ref)
+            nxt = torch.where(ended.unsqueeze(-1), finals, nxt)
+        b = slots.shape[1]
+        obs_pair = torch.cat([cur.view(k, b, -1), nxt.view(k, b, -1)], 1)
+        to = {"device": self.device, "non_blocking": True}
+        return Batch(
+            obs_pair=obs_pair.to(**to),
+            action=self.action.view(k * c, -1).index_select(0, flat_rows).view(k, b, -1).to(**to),
+            reward=self.reward.view(-1).index_select(0, flat_rows).view(k, b).to(**to),
+            terminated=self.terminated.view(-1).index_select(0, flat_rows).view(k, b).to(**to),
+            extras={"slots": slots},
+        )
+
+    # ----- checkpoints: only the filled part is saved -----
+    def state_dict(self) -> dict:
+        n = min(self.total + 1, self.capacity)
+        live = torch.arange(max(0, self.final_count - self.final_obs.shape[0]), self.final_count)
+        size = self.final_obs.shape[0]
+        return {
+            "head": self.head, "total": self.total, "final_count": self.final_count,
+            "final_size": size,
+            "obs": self.obs[:, :n].clone(), "action": self.action[:, :n].clone(),
+            "reward": self.reward[:, :n].clone(), "terminated": self.terminated[:, :n].clone(),
+            "ended": self.ended[:, :n].clone(), "final_ref": self.final_ref[:, :n].clone(),
+            "step_in_episode": self.step_in_episode[:, :n].clone(),
+            "final_obs": self.final_obs[live % size].clone(),
+            "final_step": self.final_step[live % size].clone(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        n = state["obs"].shape[1]
+        for name in ("obs", "action", "reward", "terminated", "ended", "final_ref",
+                     "step_in_episode"):
+            getattr(self, name)[:, :n] = state[name]
+        self.head, self.total = state["head"], state["total"]
+        self.final_count, size = state["final_count"], state["final_size"]
+        self.final_obs = torch.empty(size, self.obs_dim, dtype=torch.float32)
+        self.final_step = torch.full((size,), -1, dtype=torch.int64)
+        live = torch.arange(self.final_count - state["final_obs"].shape[0], self.final_count)
+        self.final_obs[live % size] = state["final_obs"]
+        self.final_step[live % size] = state["final_step"]
+
+    def nbytes(self) -> int:
+        tensors = (self.obs, self.action, self.reward, self.terminated, self.ended,
+                   self.final_ref, self.step_in_episode, self.final_obs, self.final_step)
+        return sum(t.element_size() * t.numel() for t in tensors)
