@@ -1,0 +1,388 @@
+"""The training loop (Algorithm C1). It knows nothing about Ray: `cprl-train` and the sweep
+trainable both call `train()`.
+
+One process trains K >= 1 seeds in lockstep (K = 1 for a plain run). Each seed writes its own
+run folder (SPEC section 7); the checkpoint holds all seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cprl import registry
+from cprl.buffer import ReplayBuffer
+from cprl.config import Config, config_from_dict
+from cprl.envs import is_mujoco, make_env
+from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
+from cprl.metrics import bzip2_sizes, cost_of_transport, cot_summary
+from cprl.rng import SeedStreams
+
+CHECKPOINT_FILE = "state.pt"
+
+
+class DivergenceError(RuntimeError):
+    """A loss became NaN or inf. Everything logged before it is kept."""
+
+
+class RunConflictError(RuntimeError):
+    """The output folder holds a different run."""
+
+
+@dataclass
+class TrainResult:
+    step: int
+    finished: bool
+    already_finished: bool
+    last_eval: list[dict]
+
+
+def seed_config(cfg: Config, seed: int) -> Config:
+    """The config.json of one seed: exactly what a separate single-seed run would write."""
+    data = cfg.to_dict()
+    data.update(seed=seed, seeds=[])
+    return Config(**data)
+
+
+def eval_reset_seed(seed: int, step: int, episode: int) -> int:
+    """Reset seed of an evaluation episode; recorded in trajectories.npz for replay."""
+    return int(np.random.SeedSequence([seed, step, episode, 7]).generate_state(1)[0] >> 1)
+
+
+def train_reset_seed(seed: int, step: int) -> int:
+    """Reset seed of the first training episode after a start (step 0) or a resume."""
+    return seed if step == 0 else int(np.random.SeedSequence([seed, step, 3]).generate_state(1)[0]
+                                      >> 1)
+
+
+def set_threads(n: int) -> None:
+    if n == 0:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    torch.set_num_threads(max(1, n))
+
+
+class ActionScale:
+    """Policy actions live in [-1, 1]; the env gets them mapped onto its Box bounds."""
+
+    def __init__(self, space):
+        self.low = space.low.astype(np.float64)
+        self.high = space.high.astype(np.float64)
+
+    def to_env(self, a: np.ndarray) -> np.ndarray:
+        return self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
+
+    def from_env(self, a: np.ndarray) -> np.ndarray:
+        return 2.0 * (a - self.low) / (self.high - self.low) - 1.0
+
+
+class Progress:
+    """A live line on a terminal; one line per evaluation otherwise."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled
+        self.tty = enabled and sys.stderr.isatty()
+        self.last_print = 0.0
+        self.last_return = math.nan
+        self.sps = 0.0
+
+    def update(self, step: int, sps: float, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and (not self.tty or now - self.last_print < 1.0):
+            return
+        self.last_print = now
+        eta = (self.total - step) / sps if sps > 0 else math.inf
+        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "--"
+        line = (f"step {step:>9,}/{self.total:,}  {sps:7.1f} steps/s  "
+                f"last eval return {self.last_return:9.2f}  ETA {eta_text}")
+        if self.tty:
+            sys.stderr.write("\r" + line)
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            sys.stderr.write("\n")
+
+
+def evaluate(agent, envs, scale: ActionScale, cfg: Config, step: int,
+             device: torch.device) -> tuple[list[dict], list[dict]]:
+    """`eval_episodes` deterministic episodes per seed (SPEC section 4).
+
+    Returns one eval row per seed and one trajectories dict per seed. The K seeds run their
+    i-th episodes in lockstep so one policy call serves all of them."""
+    k = len(envs)
+    metered = is_mujoco(envs[0])
+    per_seed = [{"returns": [], "lengths": [], "cots": [], "bz2": [], "bz2_act": [],
+                 "traj": {"seeds": [], "energy": [], "distance": []}} for _ in range(k)]
+    for episode in range(cfg.eval_episodes):
+        obs, x0, states, actions, rewards = [], [], [], [], []
+        for i, env in enumerate(envs):
+            seed = eval_reset_seed(agent.seeds[i], step, episode)
+            o, info = env.reset(seed=seed)
+            per_seed[i]["traj"]["seeds"].append(seed)
+            obs.append(o)
+            x0.append(info.get("x_root", math.nan))
+            states.append([]), actions.append([]), rewards.append([])
+        energy = [0.0] * k
+        done = [False] * k
+        x_end = list(x0)
+        while not all(done):
+            obs_t = torch.as_tensor(np.stack(obs), dtype=torch.float32, device=device)
+            policy_actions = agent.act(obs_t.unsqueeze(1), None).squeeze(1).cpu().numpy()
+            for i, env in enumerate(envs):
+                if done[i]:
+                    continue
+                env_action = scale.to_env(policy_actions[i])
+                states[i].append(np.asarray(obs[i], dtype=np.float32))
+                actions[i].append(env_action.astype(np.float32))
+                o, r, terminated, truncated, info = env.step(env_action)
+                rewards[i].append(float(r))
+                energy[i] += info.get("energy", 0.0)
+                x_end[i] = info.get("x_root", math.nan)
+                obs[i] = o
+                done[i] = bool(terminated or truncated)
+        for i in range(k):
+            s = np.stack(states[i])
+            a = np.stack(actions[i])
+            rec = per_seed[i]
+            rec["returns"].append(float(np.sum(rewards[i])))
+            rec["lengths"].append(len(rewards[i]))
+            distance = x_end[i] - x0[i]
+            rec["traj"]["energy"].append(energy[i] if metered else math.nan)
+            rec["traj"]["distance"].append(distance if metered else math.nan)
+            if metered:
+                rec["cots"].append(cost_of_transport(energy[i], distance))
+            sa, only_a = bzip2_sizes(s, a)
+            rec["bz2"].append(sa)
+            rec["bz2_act"].append(only_a)
+            rec["traj"][f"ep{episode}_states"] = s
+            rec["traj"][f"ep{episode}_actions"] = a
+            rec["traj"][f"ep{episode}_rewards"] = np.asarray(rewards[i], dtype=np.float64)
+    rows, trajectories = [], []
+    for rec in per_seed:
+        cot_mean, cot_se = cot_summary(rec["cots"]) if metered else (math.nan, math.nan)
+        rows.append({
+            "step": step,
+            "return_mean": float(np.mean(rec["returns"])),
+            "return_std": float(np.std(rec["returns"])),
+            "length_mean": float(np.mean(rec["lengths"])),
+            "cot_mean": cot_mean, "cot_se": cot_se,
+            "bz2_bytes": float(np.mean(rec["bz2"])),
+            "bz2_action_bytes": float(np.mean(rec["bz2_act"])),
+        })
+        traj = rec["traj"]
+        traj["seeds"] = np.asarray(traj["seeds"], dtype=np.int64)
+        traj["energy"] = np.asarray(traj["energy"], dtype=np.float64)
+        traj["distance"] = np.asarray(traj["distance"], dtype=np.float64)
+        trajectories.append(traj)
+    return rows, trajectories
+
+
+def _save_npz(path: Path, arrays: dict) -> None:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_atomic(path, buf.getvalue())
+
+
+def _check_existing(run_dir: Path, cfg: Config) -> None:
+    """Refuse a run folder that holds a different run."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return
+    import json
+
+    try:
+        old = config_from_dict(json.loads(path.read_text())).to_dict()
+    except Exception as err:  # noqa: BLE001 - any unreadable config is a conflict
+        raise RunConflictError(f"{path}: unreadable config ({err}); use another --out") from None
+    new = cfg.to_dict()
+    for key in new:
+        if old.get(key) != new[key]:
+            raise RunConflictError(
+                f"{run_dir}: holds a run with {key}={old.get(key)!r}, not {new[key]!r}; "
+                f"use another --out")
+
+
+def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None = None,
+          on_eval: Callable[[list[dict]], None] | None = None, progress: bool = True,
+          should_stop: Callable[[], bool] | None = None) -> TrainResult:
+    """Train `cfg` (one or more seeds) writing SPEC section 7 files into `run_dirs`.
+
+    Resumes from `checkpoint_dir` (default: <first run dir>/checkpoint) when a checkpoint
+    exists. `on_eval(rows)` is called after each evaluation with one row per seed.
+    """
+    seeds = cfg.seed_list
+    run_dirs = [Path(run_dirs)] if isinstance(run_dirs, (str, Path)) else [Path(d)
+                                                                           for d in run_dirs]
+    if len(run_dirs) != len(seeds):
+        raise ValueError(f"{len(seeds)} seeds need {len(seeds)} run folders, got {len(run_dirs)}")
+    checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else run_dirs[0] / "checkpoint"
+    checkpoint_path = checkpoint_dir / CHECKPOINT_FILE
+    seed_cfgs = [seed_config(cfg, s) for s in seeds]
+    for d, c in zip(run_dirs, seed_cfgs, strict=True):
+        _check_existing(d, c)
+
+    set_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    envs = [make_env(cfg.env) for _ in seeds]
+    eval_envs = [make_env(cfg.env) for _ in seeds]
+    obs_dim = int(np.prod(envs[0].observation_space.shape))
+    act_dim = int(np.prod(envs[0].action_space.shape))
+    scale = ActionScale(envs[0].action_space)
+    agent = registry.get(cfg.algo)(cfg, obs_dim, act_dim, seeds, device)
+    buffer = ReplayBuffer(len(seeds), min(cfg.buffer_size, cfg.steps + 1), obs_dim, act_dim,
+                          device)
+    streams = SeedStreams(seeds, device)
+    warmup_rngs = [np.random.default_rng([s, 11]) for s in seeds]
+
+    step = 0
+    eval_logs = [CsvLog(d / "eval.csv", EVAL_COLUMNS) for d in run_dirs]
+    train_logs = [CsvLog(d / "train.csv", TRAIN_COLUMNS) for d in run_dirs]
+    if checkpoint_path.exists():
+        state = torch.load(checkpoint_path, weights_only=True, map_location=device)
+        if state["finished"]:
+            for env in envs + eval_envs:
+                env.close()
+            return TrainResult(state["step"], True, True, [])
+        step = state["step"]
+        agent.load_checkpoint_state(state["agent"])
+        buffer.load_state_dict(state["buffer"])
+        streams.load_state_dict(state["streams"])
+        for rng, rng_state in zip(warmup_rngs, state["warmup_rngs"], strict=True):
+            rng.bit_generator.state = rng_state
+        for log in eval_logs + train_logs:
+            log.resume(step)
+    else:
+        # No checkpoint yet (a new run, or one killed before its first checkpoint): start over.
+        for d, c in zip(run_dirs, seed_cfgs, strict=True):
+            d.mkdir(parents=True, exist_ok=True)
+            write_atomic(d / "config.json", c.to_json() + "\n")
+        for log in eval_logs + train_logs:
+            log.start()
+
+    def save_checkpoint(finished: bool) -> None:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        state = {"step": step, "finished": finished, "agent": agent.checkpoint_state(),
+                 "buffer": buffer.state_dict(), "streams": streams.state_dict(),
+                 "warmup_rngs": [r.bit_generator.state for r in warmup_rngs]}
+        tmp = checkpoint_path.with_name(CHECKPOINT_FILE + ".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, checkpoint_path)
+
+    obs, step_in_episode = [], np.zeros(len(seeds), dtype=np.int64)
+    for env, seed in zip(envs, seeds, strict=True):
+        o, _ = env.reset(seed=train_reset_seed(seed, step))
+        env.action_space.seed(seed)
+        obs.append(o)
+    obs = np.stack(obs).astype(np.float32)
+
+    meter = Progress(cfg.steps, progress)
+    sums: dict[str, torch.Tensor] = {}
+    n_updates = 0
+    interval_start, interval_step = time.perf_counter(), step
+    last_eval: list[dict] = []
+    try:
+        while step < cfg.steps:
+            # Algorithm C1: uniform-random actions for `learning_starts` steps, then pi.
+            if step < cfg.learning_starts:
+                policy_actions = np.stack([rng.uniform(-1.0, 1.0, act_dim) for rng in warmup_rngs])
+            else:
+                obs_t = torch.as_tensor(obs, device=device).unsqueeze(1)
+                policy_actions = agent.act(obs_t, streams).squeeze(1).cpu().numpy()
+            next_obs = np.empty_like(obs)
+            rewards = np.empty(len(seeds))
+            terminated = np.zeros(len(seeds), dtype=bool)
+            truncated = np.zeros(len(seeds), dtype=bool)
+            final_obs = np.empty_like(obs)
+            for i, env in enumerate(envs):
+                o, r, term, trunc, _ = env.step(scale.to_env(policy_actions[i]))
+                rewards[i], terminated[i], truncated[i] = r, term, trunc
+                final_obs[i] = o
+                if term or trunc:
+                    o, _ = env.reset()
+                next_obs[i] = o
+            buffer.add(obs, policy_actions, rewards, terminated, truncated, final_obs,
+                       step_in_episode)
+            step_in_episode = np.where(terminated | truncated, 0, step_in_episode + 1)
+            obs = next_obs
+            step += 1
+
+            if step > cfg.learning_starts:
+                for _ in range(cfg.updates_per_step):
+                    metrics = agent.update(buffer.sample(cfg.batch_size, streams), streams)
+                    for name, value in metrics.items():
+                        if name in sums:
+                            sums[name].add_(value)
+                        else:
+                            sums[name] = value.clone()
+                    n_updates += 1
+
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                sps = (step - interval_step) / max(now - interval_start, 1e-9)
+                interval_start, interval_step = now, step
+                meter.sps = sps
+                meter.update(step, sps)
+                if n_updates:
+                    _write_train_rows(train_logs, sums, n_updates, step, sps, seeds)
+                    sums, n_updates = {}, 0
+            elif meter.tty:
+                meter.update(step, meter.sps)
+
+            if step % cfg.eval_every == 0 or step == cfg.steps:
+                rows, trajectories = evaluate(agent, eval_envs, scale, cfg, step, device)
+                for log, row in zip(eval_logs, rows, strict=True):
+                    log.write(row)
+                for d, traj in zip(run_dirs, trajectories, strict=True):
+                    _save_npz(d / "trajectories.npz", traj)
+                last_eval = rows
+                meter.last_return = float(np.mean([r["return_mean"] for r in rows]))
+                meter.update(step, meter.sps, force=True)
+                if on_eval is not None:
+                    on_eval(rows)
+
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                if sums:  # never checkpoint a diverged state
+                    _check_finite(sums, step, seeds, run_dirs)
+                save_checkpoint(finished=step == cfg.steps)
+            if should_stop is not None and should_stop():
+                break
+    finally:
+        meter.close()
+        for log in eval_logs + train_logs:
+            log.close()
+        for env in envs + eval_envs:
+            env.close()
+    return TrainResult(step, step >= cfg.steps, False, last_eval)
+
+
+def _check_finite(sums, step, seeds, run_dirs) -> None:
+    for name, value in sums.items():
+        bad = ~torch.isfinite(value)
+        if bool(bad.any()):
+            seed = seeds[int(bad.nonzero()[0, 0])]
+            raise DivergenceError(
+                f"training diverged at step {step}: {name} is {value[bad][0].item()} "
+                f"(seed {seed}); logs up to here are kept in {run_dirs[0].parent}")
+
+
+def _write_train_rows(logs, sums, n_updates, step, sps, seeds) -> None:
+    means = {name: (value / n_updates).cpu().tolist() for name, value in sums.items()}
+    for i, log in enumerate(logs):
+        row = {name: means[name][i] for name in means}
+        row.update(step=step, sps=sps)
+        log.write(row)
+    _check_finite(sums, step, seeds, [log.path.parent for log in logs])
