@@ -1,0 +1,153 @@
+"""Environment creation, id checks, and the energy meter behind the Cost of Transport (Eq. D1).
+
+`make_env` wraps every MuJoCo task in `EnergyMeter`, which adds to each step's `info`:
+
+- `energy`: the actuator energy of that env step, in joules, integrated per physics substep;
+- `x_root`: the world-frame x of the robot's root body (the first body whose parent is the
+  world), so that an episode's distance is d = x(T) - x(0) (SPEC section 4).
+
+Non-MuJoCo tasks (e.g. Pendulum-v1) come back from `make_env` as `gym.make` made them.
+"""
+
+from __future__ import annotations
+
+import difflib
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium.envs.mujoco import MujocoEnv
+
+from cprl.config import ConfigError
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise `ConfigError("env", ...)` unless `env_id` makes an env with a Box action space."""
+    registry = gym.envs.registry
+    # "module:EnvId" ids register themselves on import, so only gym.make can judge them.
+    if ":" not in env_id and env_id not in registry:
+        close = difflib.get_close_matches(env_id, list(registry), n=3, cutoff=0.6)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ConfigError("env", f"{env_id!r} is not a registered Gymnasium id{hint}")
+    try:
+        env = gym.make(env_id)
+    except Exception as err:  # any failure to build the env is a bad `env` value
+        raise ConfigError(
+            "env", _one_line(f"cannot make {env_id!r}: {type(err).__name__}: {err}")
+        ) from err
+    try:
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise ConfigError(
+                "env",
+                f"{env_id!r} has a {type(space).__name__} action space; "
+                "the agents need a continuous Box action space",
+            )
+    finally:
+        env.close()
+
+
+def is_mujoco(env: gym.Env) -> bool:
+    """True when the innermost env is a Gymnasium `MujocoEnv`."""
+    return isinstance(env.unwrapped, MujocoEnv)
+
+
+def make_env(env_id: str) -> gym.Env:
+    """`gym.make(env_id)`, metered by `EnergyMeter` when it is a MuJoCo task."""
+    env = gym.make(env_id)
+    return EnergyMeter(env) if is_mujoco(env) else env
+
+
+def root_body_id(model: mujoco.MjModel) -> int:
+    """The robot's root body: the first body whose parent is the world body (id 0)."""
+    for body in range(1, model.nbody):
+        if model.body_parentid[body] == 0:
+            return body
+    raise ValueError("the model has no body attached to the world body")
+
+
+class EnergyMeter(gym.Wrapper):
+    """Meters actuator energy per physics substep, for the Cost of Transport (paper Eq. D1).
+
+    E_step = sum over the env step's substeps, sum over actuators,
+    |actuator_force * actuator_velocity| * model.opt.timestep.
+
+    - The absolute value means negative work (braking) is paid for, not recovered. The paper's
+      Eq. D1 does not say; this is our choice (SPEC section 4).
+    - Power is sampled at the start of every substep, from the state the substep integrates
+      from. Once per control step would be off by a few percent (SPEC section 4). Under RK4
+      (five of the six paper tasks) `data` after mj_step holds the last RK stage instead, near
+      the substep's end; reading that would add about 3% with random actions, so RK4 models
+      get one extra mj_forward per substep.
+    - The dynamics are MuJoCo's own: the same `mj_step` calls as Gymnasium's, one substep at a
+      time, so observations and rewards are bit-identical to an unmetered env.
+
+    `info["energy"]` (J, this step) and `info["x_root"]` (m) come with every step; reset gives
+    `info["x_root"]`.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, MujocoEnv):
+            raise TypeError(f"EnergyMeter needs a MujocoEnv, got {type(base).__name__}")
+        self._model, self._data = base.model, base.data
+        self._root = root_body_id(self._model)
+        # RK4 leaves the fields of its last internal stage (near the substep's end) in `data`;
+        # Euler and the implicit integrators leave those of the substep's start.
+        self._rk4 = self._model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+        # Kinematics for x_root run on a scratch copy: writing `data.xpos` would change what
+        # the env itself reads at its next step (e.g. Ant's get_body_com), so obs would differ.
+        self._scratch = mujoco.MjData(self._model)
+        self._energy = 0.0
+        # The instance attribute shadows MujocoEnv._step_mujoco_simulation for this env only.
+        base._step_mujoco_simulation = self._step_metered
+
+    def _step_metered(self, ctrl, n_frames: int) -> None:
+        """Gymnasium's `_step_mujoco_simulation`, one substep at a time, metering each one."""
+        model, data = self._model, self._data
+        data.ctrl[:] = ctrl
+        energy = 0.0
+        for _ in range(n_frames):
+            if self._rk4:
+                # Fresh start-of-substep fields. mj_forward only recomputes derived quantities
+                # from the state, exactly as mj_step's own first stage does.
+                mujoco.mj_forward(model, data)
+                energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum())
+                mujoco.mj_step(model, data)
+            else:
+                # mj_step's single forward pass is the substep's start: read it afterwards.
+                mujoco.mj_step(model, data)
+                energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum())
+        self._energy += energy * model.opt.timestep
+        # As in Gymnasium: force quantities like cfrc_ext that some observations use.
+        mujoco.mj_rnePostConstraint(model, data)
+
+    def x_root(self) -> float:
+        """World-frame x of the root body at the current qpos.
+
+        After mj_step, `data.xpos` still holds the kinematics of the last forward pass (one
+        substep, or an RK4 stage, behind qpos), so it is recomputed on a scratch copy.
+        """
+        scratch = self._scratch
+        scratch.qpos[:] = self._data.qpos
+        scratch.mocap_pos[:] = self._data.mocap_pos
+        scratch.mocap_quat[:] = self._data.mocap_quat
+        mujoco.mj_kinematics(self._model, scratch)
+        return float(scratch.xpos[self._root, 0])
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info["x_root"] = self.x_root()
+        return obs, info
+
+    def step(self, action):
+        self._energy = 0.0
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["energy"] = self._energy
+        info["x_root"] = self.x_root()
+        return obs, reward, terminated, truncated, info
