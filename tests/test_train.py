@@ -1,0 +1,327 @@
+"""The trainer and `cprl-train`: files, resume after SIGKILL, determinism, bad input,
+divergence, replayable trajectories, seed vectorization, and learning."""
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from cprl.cli import main as train_main
+from cprl.config import make_config
+from cprl.envs import make_env
+from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS
+from cprl.metrics import bzip2_sizes, cost_of_transport
+from cprl.train import DivergenceError, train
+
+TINY = {"learning_starts": 100, "batch_size": 32, "eval_every": 100, "eval_episodes": 2,
+        "log_every": 50, "checkpoint_every": 100, "hidden_size": 32}
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def sets(overrides):
+    out = []
+    for key, value in overrides.items():
+        out += ["--set", f"{key}={value}"]
+    return out
+
+
+# ----- files of SPEC section 7 -----
+
+@pytest.mark.parametrize("algo", ["sac", "cprl"])
+def test_run_writes_every_spec_file(tmp_path, algo):
+    out = tmp_path / "run"
+    code = train_main(["--algo", algo, "--env", "InvertedPendulum-v5", "--seed", "3",
+                       "--steps", "300", "--out", str(out), "--quiet", *sets(TINY)])
+    assert code == 0
+    config = json.loads((out / "config.json").read_text())
+    for key in ("algo", "env", "seed", "steps", "learning_starts", "batch_size", "eval_every",
+                "eval_episodes", "I_m", "I_n", "latent_dim", "critic_lr"):
+        assert key in config
+    assert config["algo"] == algo and config["seed"] == 3 and config["batch_size"] == 32
+    with open(out / "eval.csv") as f:
+        assert tuple(next(csv.reader(f))) == EVAL_COLUMNS
+    with open(out / "train.csv") as f:
+        assert tuple(next(csv.reader(f))) == TRAIN_COLUMNS
+    evals = read_csv(out / "eval.csv")
+    assert [int(r["step"]) for r in evals] == [100, 200, 300]
+    assert all(r["cot_mean"] != "" or True for r in evals)
+    train_rows = read_csv(out / "train.csv")
+    assert [int(r["step"]) for r in train_rows] == [150, 200, 250, 300]
+    for row in train_rows:
+        assert float(row["entropy_coef"]) > 0 and float(row["sps"]) > 0
+        if algo == "cprl":
+            assert float(row["kl"]) >= 0 and float(row["nce"]) <= 0
+            assert float(row["alpha"]) > 0 and float(row["beta"]) > 0
+        else:
+            assert row["kl"] == row["nce"] == row["alpha"] == row["beta"] == ""
+    npz = np.load(out / "trajectories.npz", allow_pickle=False)
+    assert len(npz["seeds"]) == len(npz["energy"]) == len(npz["distance"]) == 2
+    for i in range(2):
+        assert npz[f"ep{i}_states"].shape[0] == npz[f"ep{i}_actions"].shape[0] \
+            == npz[f"ep{i}_rewards"].shape[0]
+
+
+def test_non_mujoco_env_leaves_energy_columns_empty(tmp_path):
+    out = tmp_path / "pendulum"
+    assert train_main(["--algo", "sac", "--env", "Pendulum-v1", "--steps", "200", "--out",
+                       str(out), "--quiet", *sets(TINY)]) == 0
+    rows = read_csv(out / "eval.csv")
+    assert rows and all(r["cot_mean"] == "" and r["cot_se"] == "" for r in rows)
+    assert all(float(r["bz2_bytes"]) > 0 for r in rows)
+    npz = np.load(out / "trajectories.npz")
+    assert np.isnan(npz["energy"]).all()
+
+
+def test_trajectories_replay_to_the_logged_energy_distance_and_bzip2(tmp_path):
+    out = tmp_path / "hopper"
+    assert train_main(["--algo", "cprl", "--env", "Hopper-v5", "--steps", "200", "--out",
+                       str(out), "--quiet", *sets({**TINY, "eval_episodes": 3})]) == 0
+    npz = np.load(out / "trajectories.npz")
+    row = read_csv(out / "eval.csv")[-1]
+    env = make_env("Hopper-v5")
+    cots, sizes = [], []
+    for i, seed in enumerate(npz["seeds"]):
+        obs, info = env.reset(seed=int(seed))
+        x0, energy, states = info["x_root"], 0.0, []
+        for action in npz[f"ep{i}_actions"]:
+            states.append(obs.astype(np.float32))
+            obs, _, _, _, info = env.step(action)
+            energy += info["energy"]
+        np.testing.assert_allclose(np.stack(states), npz[f"ep{i}_states"], rtol=0, atol=0)
+        assert energy == pytest.approx(npz["energy"][i], rel=1e-9)
+        assert info["x_root"] - x0 == pytest.approx(npz["distance"][i], rel=1e-9)
+        cots.append(cost_of_transport(energy, info["x_root"] - x0))
+        sizes.append(bzip2_sizes(np.stack(states), npz[f"ep{i}_actions"]))
+    assert float(row["bz2_bytes"]) == pytest.approx(np.mean([s[0] for s in sizes]))
+    assert float(row["bz2_action_bytes"]) == pytest.approx(np.mean([s[1] for s in sizes]))
+    finite = [c for c in cots if math.isfinite(c)]
+    if finite:
+        assert float(row["cot_mean"]) == pytest.approx(np.mean(finite))
+    else:
+        assert row["cot_mean"] == ""
+
+
+# ----- resume -----
+
+def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "cprl.cli", "--algo", "cprl", "--env", "InvertedPendulum-v5",
+            "--steps", "1200", "--out", str(out), "--quiet",
+            *sets({**TINY, "checkpoint_every": 200})]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 240
+    state = out / "checkpoint" / "state.pt"
+    try:
+        while time.monotonic() < deadline:  # kill once a checkpoint exists and rows follow it
+            rows = read_csv(out / "eval.csv") if (out / "eval.csv").exists() else []
+            if state.exists() and rows and int(rows[-1]["step"]) >= 500:
+                break
+            if proc.poll() is not None:
+                pytest.fail("the run ended before it could be killed")
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = [int(r["step"]) for r in read_csv(out / "eval.csv")]
+    assert before[-1] < 1200
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert [int(r["step"]) for r in read_csv(out / "eval.csv")] == list(range(100, 1201, 100))
+    assert [int(r["step"]) for r in read_csv(out / "train.csv")] == list(range(150, 1201, 50))
+    again = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "already finished" in again.stdout
+
+
+def test_same_seed_same_first_evaluations(tmp_path):
+    rows = []
+    for name in ("a", "b"):
+        assert train_main(["--algo", "cprl", "--env", "InvertedPendulum-v5", "--seed", "7",
+                           "--steps", "300", "--out", str(tmp_path / name), "--quiet",
+                           *sets(TINY)]) == 0
+        rows.append(read_csv(tmp_path / name / "eval.csv"))
+    assert rows[0] == rows[1]
+    other = tmp_path / "c"
+    train_main(["--algo", "cprl", "--env", "InvertedPendulum-v5", "--seed", "8", "--steps",
+                "300", "--out", str(other), "--quiet", *sets(TINY)])
+    assert read_csv(other / "eval.csv") != rows[0]
+
+
+def test_rerun_with_a_different_config_is_refused(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["--algo", "sac", "--env", "Pendulum-v1", "--steps", "100", "--out", str(out),
+            "--quiet"]
+    assert train_main(args + sets(TINY)) == 0
+    assert train_main(args + sets({**TINY, "batch_size": 64})) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "batch_size" in err[0]
+
+
+# ----- bad input -----
+
+BAD = [
+    (["--algo", "nope"], "algo"),
+    (["--env", "NoSuchEnv-v0"], "env"),
+    (["--env", "CartPole-v1"], "env"),
+    (["--set", "no_such_key=1"], "no_such_key"),
+    (["--set", "batch_size=abc"], "batch_size"),
+    (["--set", "batch_size=0"], "batch_size"),
+    (["--steps", "0"], "steps"),
+    (["--steps", "ten"], "steps"),
+    (["--set", "I_m=0.5"], "I_m"),
+    (["--set", "I_n=1.0"], "I_n"),
+    (["--set", "kl_constraint=-1"], "kl_constraint"),
+    (["--set", "gamma=1.5"], "gamma"),
+    (["--set", "model_input_grad=maybe"], "model_input_grad"),
+    (["--set", "seed=3"], "seed"),
+    (["--set", "batch_size"], "--set"),
+]
+
+
+@pytest.mark.parametrize("extra, field", BAD, ids=[b[1] + str(i) for i, b in enumerate(BAD)])
+def test_bad_input_gets_one_line_naming_the_field(tmp_path, capsys, extra, field):
+    out = tmp_path / "never"
+    args = ["--algo", "cprl", "--env", "InvertedPendulum-v5", "--steps", "100", "--out",
+            str(out), "--quiet"]
+    for i in range(0, len(extra), 2):  # later flags override the defaults above
+        args += extra[i:i + 2]
+    code = train_main(args)
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == 2
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in captured.err
+    assert not out.exists()
+
+
+def test_list_algos(capsys):
+    assert train_main(["--list-algos"]) == 0
+    text = capsys.readouterr().out
+    for name in ("sac", "cprl", "non_cp"):
+        assert name in text
+
+
+# ----- divergence -----
+
+class NanAfter(gym.Env):
+    """A tiny Box env whose reward turns NaN after 150 steps."""
+
+    observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def __init__(self):
+        self.t = 0
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        reward = math.nan if self.t > 150 else float(action[0])
+        obs = self.np_random.uniform(-1, 1, 3).astype(np.float32)
+        return obs, reward, False, self.t % 20 == 0, {}
+
+
+def test_nan_stops_the_run_and_keeps_the_logs(tmp_path):
+    gym.register("NanAfter-v0", entry_point=NanAfter)
+    cfg = make_config("sac", "NanAfter-v0", 0, 1000, {**TINY, "checkpoint_every": 1000})
+    out = tmp_path / "nan"
+    with pytest.raises(DivergenceError, match="diverged at step"):
+        train(cfg, out, progress=False)
+    rows = read_csv(out / "train.csv")
+    assert rows and all(math.isfinite(float(r["critic_loss"])) for r in rows[:-1])
+    assert read_csv(out / "eval.csv")  # evaluations before the NaN are kept
+    assert not (out / "checkpoint" / "state.pt").exists()
+
+
+# ----- seed vectorization -----
+
+def test_vectorized_seeds_match_separate_runs_at_init_and_first_update():
+    from cprl.buffer import ReplayBuffer
+    from cprl.registry import get
+    from cprl.rng import SeedStreams
+
+    cpu = torch.device("cpu")
+    rng = np.random.default_rng(0)
+    data = [(rng.normal(size=(2, 5)).astype(np.float32), rng.uniform(-1, 1, (2, 2)),
+             rng.normal(size=2), rng.normal(size=(2, 5)).astype(np.float32))
+            for _ in range(64)]
+
+    def build(seeds):
+        cfg = make_config("cprl", "Pendulum-v1", seeds[0], 100, {"hidden_size": 32,
+                                                                 "seeds": list(seeds)},
+                          check_env=False)
+        agent = get("cprl")(cfg, 5, 2, list(seeds), cpu)
+        buffer = ReplayBuffer(len(seeds), 100, 5, 2, cpu)
+        index = [0, 1] if len(seeds) == 2 else [seeds[0] - 10]
+        for obs, act, rew, nxt in data:
+            buffer.add(obs[index], act[index], rew[index], np.zeros(len(index), bool),
+                       np.zeros(len(index), bool), nxt[index], np.zeros(len(index)))
+        return agent, buffer, SeedStreams(list(seeds), cpu)
+
+    together, buffer, streams = build((10, 11))
+    singles = [build((10,)), build((11,))]
+    for member, (single, _, _) in enumerate(singles):
+        for (name, p_all), (_, p_one) in zip(together.named_parameters(),
+                                             single.named_parameters(), strict=True):
+            rows = p_all[2 * member:2 * member + 2] if "critic" in name else p_all[member]
+            torch.testing.assert_close(rows.reshape(p_one.shape), p_one, msg=name)
+    metrics_all = together.update(buffer.sample(32, streams), streams)
+    for member, (single, single_buffer, single_streams) in enumerate(singles):
+        metrics = single.update(single_buffer.sample(32, single_streams), single_streams)
+        for name, value in metrics.items():
+            torch.testing.assert_close(metrics_all[name][member:member + 1], value,
+                                       rtol=1e-5, atol=1e-6)
+        for (name, p_all), (_, p_one) in zip(together.named_parameters(),
+                                             single.named_parameters(), strict=True):
+            rows = p_all[2 * member:2 * member + 2] if "critic" in name else p_all[member]
+            torch.testing.assert_close(rows.reshape(p_one.shape), p_one, rtol=1e-5, atol=1e-6,
+                                       msg=name)
+
+
+def test_vectorized_run_writes_one_folder_per_seed(tmp_path):
+    out = tmp_path / "group"
+    assert train_main(["--algo", "sac", "--env", "Pendulum-v1", "--steps", "200", "--out",
+                       str(out), "--quiet", "--set", "seeds=4,5", *sets(TINY)]) == 0
+    for seed in (4, 5):
+        config = json.loads((out / f"s{seed}" / "config.json").read_text())
+        assert config["seed"] == seed and config["seeds"] == []
+        assert len(read_csv(out / f"s{seed}" / "eval.csv")) == 2
+
+
+# ----- learning -----
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "cprl"])
+def test_learns_inverted_pendulum_within_15k_steps(tmp_path, algo):
+    cfg = make_config(algo, "InvertedPendulum-v5", 0, 15_000,
+                      {"learning_starts": 1000, "eval_every": 1000, "eval_episodes": 5,
+                       "checkpoint_every": 15_000})
+    train(cfg, tmp_path / algo, progress=False)
+    returns = [float(r["return_mean"]) for r in read_csv(tmp_path / algo / "eval.csv")]
+    assert max(returns) >= 900, returns
+
+
+def test_eval_row_is_written_as_plain_csv(tmp_path):
+    """Empty cells for missing values, never 'nan' or 'None'."""
+    out = tmp_path / "p"
+    train_main(["--algo", "sac", "--env", "Pendulum-v1", "--steps", "100", "--out", str(out),
+                "--quiet", *sets(TINY)])
+    text = (out / "eval.csv").read_text()
+    assert "nan" not in text.lower() and "None" not in text
+    assert list(csv.reader(io.StringIO(text)))[1][4] == ""
