@@ -1,0 +1,233 @@
+"""`cprl-report PATH [--out DIR]`: rebuild the paper's tables and figures from PATH.
+
+Exit status: 0 when the report was written; 2 for bad input (PATH missing, not a folder,
+no usable run below it, a bad option), with a one-line error and nothing written; 1 for an
+unexpected internal error (nothing written either). Everything is built in a temporary
+folder next to the output and moved into place only when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+import pandas as pd
+
+from analysis import figures as figs
+from analysis import tables as tabs
+from analysis.html import build_html
+from analysis.load import load_results
+
+PROG = "cprl-report"
+
+
+class UsageError(Exception):
+    """Bad input: one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse's default prints usage)
+        raise UsageError(message)
+
+
+def _actuators(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}"
+                                         ) from err
+    if not values or any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from err
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Rebuild every table and figure of the CPRL paper "
+                "from a results folder (SPEC section 7 files of every run below it).")
+    p.add_argument("path", type=Path, help="results folder (searched at any depth)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: PATH/report)")
+    p.add_argument("--final-window", type=_positive(float), default=300_000,
+                   help="Table D2 averages each run's evaluations over its last this many "
+                        "steps; runs no longer than this use their last 10%% (default 300000)")
+    p.add_argument("--include-incomplete", action="store_true",
+                   help="let runs still in progress enter the final tables too (they are "
+                        "always in the learning curves)")
+    p.add_argument("--bootstrap-reps", type=_positive(int), default=10_000,
+                   help="bootstrap replicates for the IQM interval (default 10000)")
+    p.add_argument("--bootstrap-seed", type=int, default=0,
+                   help="seed of the bootstrap's random generator (default 0)")
+    p.add_argument("--d4-actuators", type=_actuators, default=None,
+                   help="Fig. D4 actuator indices, e.g. 0,3,7 (default: the first three)")
+    p.add_argument("--d4-episode", type=int, default=0,
+                   help="Fig. D4 episode of the last evaluation (default 0)")
+    p.add_argument("--d4-steps", type=_positive(int), default=200,
+                   help="Fig. D4 control steps shown (default 200)")
+    p.add_argument("--strict", action="store_true",
+                   help="stop on the first figure or table that fails instead of noting it")
+    return p
+
+
+def _build(args, results, work: Path) -> tuple[list[str], int]:
+    """Write the whole report into `work`; return (notes, number of figures)."""
+    options = tabs.Options(final_window=args.final_window,
+                           include_incomplete=args.include_incomplete,
+                           bootstrap_reps=args.bootstrap_reps,
+                           bootstrap_seed=args.bootstrap_seed)
+    notes: list[str] = []
+    finals = tabs.run_finals(results, options)
+    left_out = finals[~finals["used"]]
+    if len(left_out):
+        notes.append(f"{len(left_out)} run(s) in progress are in the learning curves but "
+                     "not in the final tables (use --include-incomplete to change that)")
+    fallback = finals[finals["used"] & finals["window_fallback"]]
+    if len(fallback):
+        notes.append(f"{len(fallback)} run(s) had no evaluation inside the final window; "
+                     "their last evaluation stands in: " + ", ".join(fallback["run_id"]))
+
+    def guarded(label: str, make):
+        try:
+            return make()
+        except Exception as err:
+            if args.strict:
+                raise
+            notes.append(f"{label} failed: {type(err).__name__}: {err}")
+            return None
+
+    table_dir, fig_dir, data_dir = work / "tables", work / "figures", work / "data"
+    kinds = []
+    makers = [("Table D2", lambda: tabs.return_table(finals, options)),
+              ("Table D2 (IQM)", lambda: tabs.iqm_table(finals, options)),
+              ("CoT table", lambda: tabs.cot_table(finals, options)),
+              ("bzip2 table", lambda: tabs.bz2_table(finals, options)),
+              ("bzip2 table (actions)", lambda: tabs.bz2_table(finals, options, True))]
+    for label, make in makers:
+        kind = guarded(label, make)
+        if kind is not None and guarded(label, lambda k=kind: tabs.write_table(k, table_dir)):
+            kinds.append(kind)
+            notes += [n for n in kind.notes if n.startswith("sweep ")]
+
+    fig_options = figs.FigureOptions(d4_actuators=args.d4_actuators,
+                                     d4_episode=args.d4_episode, d4_steps=args.d4_steps)
+    figure_makers = [
+        ("Fig. D2", lambda: figs.fig_d2(results, fig_dir)),
+        ("Fig. D3", lambda: figs.fig_d3(finals, fig_dir)),
+        ("Fig. D4", lambda: figs.fig_d4(results, fig_dir, fig_options)),
+        ("Fig. D5", lambda: figs.fig_d5(finals, fig_dir)),
+        ("Fig. D6", lambda: figs.fig_d6(results, fig_dir)),
+        ("Fig. D7", lambda: figs.fig_d7(results, finals, fig_dir)),
+        ("Fig. D8", lambda: figs.fig_d8(results, fig_dir)),
+    ]
+    made: list[figs.FigureFile] = []
+    for label, make in figure_makers:
+        result = guarded(label, make)
+        if result is not None:
+            made += result.figures
+            notes += result.notes
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    results.runs_table.to_csv(data_dir / "runs.csv", index=False)
+    finals.to_csv(data_dir / "final_scores.csv", index=False)
+    results.evals.to_csv(data_dir / "evals.csv", index=False)
+    results.train.to_csv(data_dir / "train.csv", index=False)
+    skipped = [[s.path, s.reason] for s in results.skipped]
+    pd.DataFrame(skipped, columns=["folder", "reason"]).to_csv(data_dir / "skipped.csv",
+                                                                index=False)
+    files = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
+    settings = {
+        "final window": f"{args.final_window:g} steps (runs no longer than it: last 10%)",
+        "in-progress runs in final tables": "yes" if args.include_incomplete else "no",
+        "bootstrap": f"{args.bootstrap_reps} replicates, seed {args.bootstrap_seed}",
+        "Fig. D4": (f"episode {args.d4_episode}, first {args.d4_steps} steps, actuators "
+                    + (",".join(map(str, args.d4_actuators)) if args.d4_actuators
+                       else "first three")),
+    }
+    page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings)
+    (work / "report.html").write_text(page, encoding="utf-8")
+    return notes, len(made)
+
+
+def _replace(work: Path, out: Path) -> None:
+    """Move the finished `work` folder to `out`, replacing an earlier report."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=".cprl-report-old-", dir=out.parent))
+        out.rename(old / "report")
+    work.rename(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def run(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    root: Path = args.path
+    if not root.exists():
+        raise UsageError(f"{root}: no such folder")
+    if not root.is_dir():
+        raise UsageError(f"{root}: not a folder")
+    out: Path = args.out if args.out is not None else root / "report"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    results = load_results(root, exclude=(out,))
+    if not results.runs:
+        detail = ""
+        if results.skipped:
+            first = results.skipped[0]
+            detail = (f"; {len(results.skipped)} folder(s) skipped, e.g. {first.path}: "
+                      f"{first.reason}")
+        raise UsageError(f"no runs found under {root} (a run folder holds config.json "
+                         f"and eval.csv){detail}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".cprl-report-", dir=out.parent))
+    try:
+        notes, n_figures = _build(args, results, work)
+        _replace(work, out)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    n_progress = sum(r.status != "complete" for r in results.runs)
+    print(f"{PROG}: {len(results.runs)} run(s) read ({n_progress} in progress), "
+          f"{len(results.skipped)} skipped, {n_figures} figure(s); wrote {out}")
+    for s in results.skipped:
+        print(f"{PROG}: skipped {s.path}: {s.reason}", file=sys.stderr)
+    for n in notes:
+        print(f"{PROG}: note: {n}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return run(argv)
+    except UsageError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
+        return 130
+    except Exception as err:
+        where = traceback.extract_tb(err.__traceback__)[-1]
+        print(f"{PROG}: internal error: {type(err).__name__}: {err} "
+              f"({Path(where.filename).name}:{where.lineno}); nothing written",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

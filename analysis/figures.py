@@ -1,0 +1,568 @@
+"""Figs. D2-D8 as PNG and PDF, with matplotlib's Agg backend and one style throughout.
+
+Each builder returns the figures it made and notes on what it could not make and why.
+Figures are made per sweep (and per task where the paper's figure is per task), so runs
+from different sweeps are never pooled. Colours come from `style.color(algo)`; grid points
+of one method share its colour and differ by line style.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib as mpl  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.ticker import FuncFormatter  # noqa: E402
+
+from analysis import stats  # noqa: E402
+from analysis.load import LoadError, Results, Run, format_value, load_actions  # noqa: E402
+from analysis.style import (  # noqa: E402
+    ABLATION_ALGOS,
+    LINESTYLES,
+    MPL_RC,
+    algo_sort_key,
+    color,
+    method_label,
+    sweep_sort_key,
+    task_sort_key,
+)
+from analysis.tables import (  # noqa: E402
+    grid_sort_key,
+    method_rows,
+    sorted_sweeps,
+    sorted_tasks,
+)
+
+STEP_LABEL = "Environment steps"
+RETURN_LABEL = "Return (mean over eval episodes)"
+HATCHES = (None, "//", "..", "xx")
+
+
+@dataclass
+class FigureFile:
+    name: str  # file stem, e.g. "fig_d2_learning_curves_main"
+    item: str  # paper item, e.g. "Fig. D2"
+    caption: str
+    png: Path
+    pdf: Path
+
+
+@dataclass
+class FigureSet:
+    figures: list[FigureFile] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FigureOptions:
+    d4_actuators: tuple[int, ...] | None = None  # None: the first three
+    d4_episode: int = 0
+    d4_steps: int = 200
+
+
+def safe_name(text: str) -> str:
+    """A file-name-safe slug ('' becomes 'runs')."""
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
+    return slug or "runs"
+
+
+def sweep_label(sweep: str) -> str:
+    return sweep if sweep else "(no sweep)"
+
+
+def _save(fig: Figure, folder: Path, name: str, item: str, caption: str) -> FigureFile:
+    folder.mkdir(parents=True, exist_ok=True)
+    png, pdf = folder / f"{name}.png", folder / f"{name}.pdf"
+    with mpl.rc_context(MPL_RC):
+        fig.savefig(png, format="png")
+        fig.savefig(pdf, format="pdf")
+    return FigureFile(name, item, caption, png, pdf)
+
+
+def _new_figure(n_panels: int, ncols: int = 3, panel=(4.6, 3.4), **kw):
+    ncols = max(1, min(ncols, n_panels))
+    nrows = math.ceil(n_panels / ncols)
+    with mpl.rc_context(MPL_RC):
+        fig = Figure(figsize=(panel[0] * ncols, panel[1] * nrows), layout="constrained")
+        axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False, **kw)).ravel()
+    for ax in axes[n_panels:]:
+        ax.set_visible(False)
+    return fig, axes[:n_panels]
+
+
+def _style_for(rows: list[tuple[str, str]]) -> dict[tuple[str, str], dict]:
+    """Colour by algo, line style by the grid point's rank within its algo."""
+    out, rank = {}, {}
+    for algo, grid in rows:
+        k = rank.get(algo, 0)
+        rank[algo] = k + 1
+        out[(algo, grid)] = {"color": color(algo), "linestyle": LINESTYLES[k % len(LINESTYLES)],
+                             "rank": k}
+    return out
+
+
+def _plot_curve(ax, frame: pd.DataFrame, value: str, label: str, style: dict,
+                transform=None) -> bool:
+    curve = stats.curve_mean_se(frame, value)
+    if curve.empty:
+        return False
+    x, m, se = curve["step"].to_numpy(), curve["mean"].to_numpy(), curve["se"].to_numpy()
+    if transform is not None:
+        m = transform(m)
+    ax.plot(x, m, label=label, lw=1.6, color=style["color"], linestyle=style["linestyle"])
+    band = np.isfinite(se)
+    if band.any():
+        ax.fill_between(x, np.where(band, m - se, np.nan), np.where(band, m + se, np.nan),
+                        color=style["color"], alpha=0.2, lw=0)
+    return True
+
+
+def _figure_legend(fig: Figure, axes) -> None:
+    handles, labels = {}, []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    if handles:
+        with mpl.rc_context(MPL_RC):
+            fig.legend([handles[lab] for lab in labels], labels, loc="outside lower center",
+                       ncols=min(4, len(labels)), frameon=False)
+
+
+def step_tick(x: float, _pos=None) -> str:
+    """Env-step tick labels: 0, 500, 20K, 1.5M."""
+    a = abs(x)
+    if a >= 1e6:
+        return f"{x / 1e6:g}M"
+    if a >= 1e3:
+        return f"{x / 1e3:g}K"
+    return f"{x:g}"
+
+
+def _sci_steps(ax) -> None:
+    ax.xaxis.set_major_formatter(FuncFormatter(step_tick))
+
+
+# ----------------------------------------------------------------------------- D2 and D6
+
+def _curves_figure(evals: pd.DataFrame, rows, title: str):
+    tasks = sorted_tasks(evals["env"])
+    styles = _style_for(rows)
+    fig, axes = _new_figure(len(tasks))
+    for ax, env in zip(axes, tasks, strict=True):
+        for algo, grid in rows:
+            part = evals[(evals["env"] == env) & (evals["algo"] == algo)
+                         & (evals["grid"] == grid)]
+            if not part.empty:
+                _plot_curve(ax, part, "return_mean", method_label(algo, grid),
+                            styles[(algo, grid)])
+        ax.set_title(env)
+        ax.set_xlabel(STEP_LABEL)
+        ax.set_ylabel(RETURN_LABEL)
+        _sci_steps(ax)
+    fig.suptitle(title)
+    _figure_legend(fig, axes)
+    return fig
+
+
+def fig_d2(results: Results, folder: Path) -> FigureSet:
+    """Fig. D2: learning curves per task, mean ± SE over seeds (shaded), per sweep."""
+    out = FigureSet()
+    evals = results.evals
+    for sweep in sorted_sweeps(evals["sweep"]):
+        part = evals[evals["sweep"] == sweep]
+        fig = _curves_figure(part, method_rows(part),
+                             f"Learning curves, sweep {sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder, f"fig_d2_learning_curves_{safe_name(sweep)}", "Fig. D2",
+            f"Learning curves (sweep {sweep_label(sweep)}): mean over seeds of the "
+            "evaluation return, shaded ± SE."))
+    return out
+
+
+def fig_d6(results: Results, folder: Path) -> FigureSet:
+    """Fig. D6: CPRL vs Non-InfoNCE vs Non-CP learning curves, per sweep holding an ablation."""
+    out = FigureSet()
+    evals = results.evals
+    found = False
+    for sweep in sorted_sweeps(evals["sweep"]):
+        part = evals[(evals["sweep"] == sweep) & evals["algo"].isin(ABLATION_ALGOS)]
+        if not part["algo"].isin(("non_infonce", "non_cp")).any():
+            continue
+        found = True
+        rows = method_rows(part)
+        fig = _curves_figure(part, rows, f"Ablations, sweep {sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder, f"fig_d6_ablation_{safe_name(sweep)}", "Fig. D6",
+            f"CPRL and its ablations (sweep {sweep_label(sweep)}): mean ± SE over seeds."))
+    if not found:
+        out.notes.append("Fig. D6: no sweep holds non_infonce or non_cp runs")
+    return out
+
+
+# ----------------------------------------------------------------------------- D3 and D5
+
+def _bars(ax, labels, values, errors, colors, hatches) -> None:
+    x = np.arange(len(labels))
+    heights = np.nan_to_num(np.asarray(values, dtype=float), nan=0.0)
+    err = np.nan_to_num(np.asarray(errors, dtype=float), nan=0.0)
+    ax.bar(x, heights, yerr=err, color=colors, capsize=3, edgecolor="black", lw=0.5,
+           hatch=hatches)
+    for i, v in enumerate(values):
+        if not np.isfinite(v):
+            ax.text(x[i], 0, "n/a", ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(x, labels, rotation=30, ha="right")
+    ax.grid(axis="x", visible=False)
+
+
+def fig_d3(finals: pd.DataFrame, folder: Path) -> FigureSet:
+    """Fig. D3: CoT bars per task and method (mean ± SE over seeds), per sweep."""
+    out = FigureSet()
+    used = finals[finals["used"]]
+    for sweep in sorted_sweeps(used["sweep"]):
+        part = used[used["sweep"] == sweep]
+        tasks = [t for t in sorted_tasks(part["env"])
+                 if np.isfinite(part.loc[part["env"] == t, "cot"].to_numpy(float)).any()]
+        if not tasks:
+            out.notes.append(f"Fig. D3, sweep {sweep_label(sweep)}: no CoT values "
+                             "(non-MuJoCo tasks, or CoT undefined)")
+            continue
+        rows = method_rows(part)
+        fig, axes = _new_figure(len(tasks), panel=(max(3.2, 0.7 * len(rows) + 1.5), 3.6))
+        for ax, env in zip(axes, tasks, strict=True):
+            values, errors = [], []
+            for algo, grid in rows:
+                g = part[(part["env"] == env) & (part["algo"] == algo) & (part["grid"] == grid)]
+                m, se, _ = stats.mean_se(g["cot"].to_numpy(float))
+                values.append(m)
+                errors.append(se)
+            styles = _style_for(rows)
+            _bars(ax, [method_label(a, g) for a, g in rows], values, errors,
+                  [color(a) for a, _ in rows],
+                  [HATCHES[styles[r]["rank"] % len(HATCHES)] or "" for r in rows])
+            ax.set_title(env)
+            ax.set_ylabel("CoT (J/m), lower is better")
+        fig.suptitle(f"Cost of transport, sweep {sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder, f"fig_d3_cot_{safe_name(sweep)}", "Fig. D3",
+            f"Cost of transport per task (sweep {sweep_label(sweep)}): mean ± SE over seeds "
+            "of each run's final-window CoT."))
+    return out
+
+
+def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
+    """Fig. D5: bzip2 sizes normalized per task by the largest method mean, per sweep; two
+    panels (states + actions, actions only), each with an 'all tasks' group averaging the
+    normalized sizes over the tasks every method has."""
+    out = FigureSet()
+    used = finals[finals["used"]]
+    for sweep in sorted_sweeps(used["sweep"]):
+        part = used[used["sweep"] == sweep]
+        rows = method_rows(part)
+        panels = []
+        for column, title in (("bz2", "States + actions"), ("bz2_action", "Actions only")):
+            tasks = [t for t in sorted_tasks(part["env"])
+                     if np.isfinite(part.loc[part["env"] == t, column].to_numpy(float)).any()]
+            if tasks:
+                panels.append((column, title, tasks))
+        if not panels:
+            out.notes.append(f"Fig. D5, sweep {sweep_label(sweep)}: no bzip2 values "
+                             "(non-MuJoCo tasks)")
+            continue
+        n_groups = max(len(p[2]) for p in panels) + 1
+        fig, axes = _new_figure(len(panels), ncols=1,
+                                panel=(max(6.0, 0.25 * n_groups * len(rows) + 2.5), 3.4))
+        for ax, (column, title, tasks) in zip(axes, panels, strict=True):
+            norm = np.full((len(rows), len(tasks)), np.nan)
+            nse = np.full_like(norm, np.nan)
+            for j, env in enumerate(tasks):
+                means, ses = [], []
+                for algo, grid in rows:
+                    g = part[(part["env"] == env) & (part["algo"] == algo)
+                             & (part["grid"] == grid)]
+                    m, se, _ = stats.mean_se(g[column].to_numpy(float))
+                    means.append(m)
+                    ses.append(se)
+                norm[:, j], nse[:, j] = stats.normalize_by_max(means, ses)
+            complete = np.all(np.isfinite(norm), axis=0)
+            groups = list(tasks)
+            if complete.any() and len(tasks) > 1:
+                groups.append("All tasks")
+                norm = np.column_stack([norm, norm[:, complete].mean(axis=1)])
+                nse = np.column_stack([nse, np.full(len(rows), np.nan)])
+            width = 0.8 / len(rows)
+            styles = _style_for(rows)
+            x = np.arange(len(groups))
+            for i, (algo, grid) in enumerate(rows):
+                ax.bar(x + (i - (len(rows) - 1) / 2) * width, np.nan_to_num(norm[i]),
+                       width, yerr=np.nan_to_num(nse[i]), color=color(algo),
+                       label=method_label(algo, grid), edgecolor="black", lw=0.4, capsize=2,
+                       hatch=HATCHES[styles[(algo, grid)]["rank"] % len(HATCHES)])
+            ax.set_xticks(x, groups, rotation=20, ha="right")
+            ax.set_ylim(0, 1.15)
+            ax.set_ylabel("bzip2 size / largest method")
+            ax.set_title(title)
+            ax.grid(axis="x", visible=False)
+        fig.suptitle(f"Normalized bzip2 size, sweep {sweep_label(sweep)}")
+        _figure_legend(fig, axes)
+        out.figures.append(_save(
+            fig, folder, f"fig_d5_bz2_{safe_name(sweep)}", "Fig. D5",
+            f"bzip2 size of evaluation trajectories (sweep {sweep_label(sweep)}), normalized "
+            "per task by the largest method mean; 'All tasks' averages the normalized sizes "
+            "over the tasks every method has."))
+    return out
+
+
+# ----------------------------------------------------------------------------- D4
+
+def fig_d4(results: Results, folder: Path, options: FigureOptions) -> FigureSet:
+    """Fig. D4: action sequences of chosen actuators from one saved evaluation episode
+    (trajectories.npz), one panel per method, per (sweep, task). The run shown per method
+    is its lowest seed that has a readable file (complete runs first)."""
+    out = FigureSet()
+    by_cell: dict[tuple[str, str], dict[tuple[str, str], list[Run]]] = {}
+    for r in results.runs:
+        if r.trajectories is not None:
+            by_cell.setdefault((r.sweep, r.env), {}).setdefault((r.algo, r.grid), []).append(r)
+    if not by_cell:
+        out.notes.append("Fig. D4: no run has a trajectories.npz")
+        return out
+    for (sweep, env) in sorted(by_cell, key=lambda k: (sweep_sort_key(k[0]), task_sort_key(k[1]))):
+        methods = by_cell[(sweep, env)]
+        rows = method_rows(pd.DataFrame({"algo": [p[0] for p in methods],
+                                         "grid": [p[1] for p in methods]}))
+        panels = []
+        for algo, grid in rows:
+            candidates = sorted(methods[(algo, grid)],
+                                key=lambda r: (r.status != "complete", r.seed))
+            for r in candidates:
+                try:
+                    actions = load_actions(r.trajectories, options.d4_episode)
+                except LoadError as err:
+                    out.notes.append(f"Fig. D4: {r.run_id}: {err}")
+                    continue
+                panels.append((algo, grid, r, actions))
+                break
+        if not panels:
+            continue
+        dim = max(p[3].shape[1] for p in panels)
+        chosen = (list(options.d4_actuators) if options.d4_actuators is not None
+                  else list(range(min(3, dim))))
+        bad = [a for a in chosen if not 0 <= a < dim]
+        if bad:
+            out.notes.append(f"Fig. D4, {env}: actuator index(es) {bad} out of range "
+                             f"(action dim {dim}), left out")
+        chosen = [a for a in chosen if 0 <= a < dim]
+        if not chosen:
+            continue
+        fig, axes = _new_figure(len(panels), ncols=1, panel=(8.0, 2.0), sharex=True,
+                                sharey=True)
+        shades = ("-", "--", ":", "-.")
+        for ax, (algo, grid, r, actions) in zip(axes, panels, strict=True):
+            t = np.arange(min(len(actions), options.d4_steps))
+            for k, a in enumerate(chosen):
+                if a < actions.shape[1]:
+                    ax.plot(t, actions[: len(t), a], color=color(algo), lw=1.2,
+                            linestyle=shades[k % len(shades)], alpha=1.0 - 0.2 * (k % 3))
+            ax.set_title(f"{method_label(algo, grid)} (seed {r.seed}, "
+                         f"episode {options.d4_episode})", fontsize=10)
+            ax.set_ylabel("Action (env units)")
+        axes[-1].set_xlabel("Control step within the episode")
+        keys = [Line2D([], [], color="black", lw=1.2, linestyle=shades[k % len(shades)],
+                       label=f"actuator {a}") for k, a in enumerate(chosen)]
+        with mpl.rc_context(MPL_RC):
+            fig.legend(handles=keys, loc="outside lower center", ncols=len(keys),
+                       frameon=False)
+        fig.suptitle(f"Action sequences, {env}, sweep {sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder, f"fig_d4_actions_{safe_name(sweep)}_{safe_name(env)}", "Fig. D4",
+            f"Actions of actuators {', '.join(map(str, chosen))} over the first "
+            f"{options.d4_steps} control steps of evaluation episode {options.d4_episode} "
+            f"from the last evaluation, {env} (sweep {sweep_label(sweep)})."))
+    return out
+
+
+# ----------------------------------------------------------------------------- D7
+
+def _axis_values(values) -> list:
+    uniq = list({format_value(v): v for v in values}.values())
+    try:
+        return sorted(uniq, key=float)
+    except (TypeError, ValueError):
+        return sorted(uniq, key=format_value)
+
+
+def _group_key(item) -> tuple:
+    (sweep, algo, env), _ = item
+    return (sweep_sort_key(sweep), algo_sort_key(algo), task_sort_key(env))
+
+
+def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
+    """Fig. D7: sensitivity to the grid (I_m, I_n or any swept key), per (sweep, algo, task)
+    with two or more grid points: a learning curve per grid point, and a heat map of the
+    final return (mean over seeds, with n) over the grid."""
+    out = FigureSet()
+    evals = results.evals
+    used = finals[finals["used"]]
+    for (sweep, algo, env), keys in sorted(results.grid_keys.items(), key=_group_key):
+        if not keys:
+            continue
+        part = evals[(evals["sweep"] == sweep) & (evals["algo"] == algo)
+                     & (evals["env"] == env)]
+        grids = sorted(part["grid"].unique(), key=grid_sort_key)
+        if len(grids) < 2:
+            continue
+        fig = Figure(figsize=(12.5, 4.4), layout="constrained")
+        with mpl.rc_context(MPL_RC):
+            ax_curve, ax_heat = fig.subplots(1, 2, width_ratios=(1.25, 1))
+        cmap = matplotlib.colormaps["viridis"]
+        for k, grid in enumerate(grids):
+            style = {"color": cmap(k / max(1, len(grids) - 1) * 0.9),
+                     "linestyle": LINESTYLES[k % 2]}
+            _plot_curve(ax_curve, part[part["grid"] == grid], "return_mean", grid, style)
+        ax_curve.set_xlabel(STEP_LABEL)
+        ax_curve.set_ylabel(RETURN_LABEL)
+        ax_curve.set_title("Learning curves per grid point (± SE)")
+        ax_curve.legend(fontsize=7, ncols=1 + len(grids) // 8)
+        _sci_steps(ax_curve)
+        runs = {r.run_id: r for r in results.runs}
+        cell_runs = used[(used["sweep"] == sweep) & (used["algo"] == algo)
+                         & (used["env"] == env)]
+        if len(keys) == 2 and "I_m" in keys and "I_n" in keys:
+            xkey, ykey = "I_m", "I_n"
+        elif len(keys) >= 2:
+            xkey, ykey = keys[0], keys[1]
+        else:
+            xkey, ykey = keys[0], None
+        values = {rid: runs[rid].grid_values for rid in cell_runs["run_id"]}
+        xs = _axis_values(runs[rid].grid_values[xkey] for rid in part["run_id"].unique())
+        ys = ([None] if ykey is None else
+              _axis_values(runs[rid].grid_values[ykey] for rid in part["run_id"].unique()))
+        if len(keys) > 2:  # more than two keys vary: one row per full grid label
+            xs, ys, xkey, ykey = grids, [None], "grid point", None
+        mean = np.full((len(ys), len(xs)), np.nan)
+        count = np.zeros_like(mean, dtype=int)
+        for i, yv in enumerate(ys):
+            for j, xv in enumerate(xs):
+                if xkey == "grid point":
+                    ids = cell_runs.loc[cell_runs["grid"] == xv, "run_id"]
+                else:
+                    ids = [rid for rid, gv in values.items()
+                           if format_value(gv[xkey]) == format_value(xv)
+                           and (ykey is None or format_value(gv[ykey]) == format_value(yv))]
+                x = cell_runs.set_index("run_id").loc[list(ids), "final_return"]
+                m, _, n = stats.mean_se(x.to_numpy(float))
+                mean[i, j], count[i, j] = m, n
+        masked = np.ma.masked_invalid(mean)
+        with mpl.rc_context(MPL_RC):
+            image = ax_heat.imshow(masked, cmap="viridis", aspect="auto", origin="lower")
+            cbar = fig.colorbar(image, ax=ax_heat)
+            cbar.set_label("Final return (mean over seeds)")
+        ax_heat.set_facecolor("#dddddd")
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                text = (f"{mean[i, j]:.0f}\n(n={count[i, j]})" if count[i, j]
+                        else "no runs")
+                ax_heat.text(j, i, text, ha="center", va="center", fontsize=8,
+                             color="white" if count[i, j] else "black")
+        ax_heat.set_xticks(range(len(xs)), [format_value(v) for v in xs],
+                           rotation=30 if xkey == "grid point" else 0, ha="right"
+                           if xkey == "grid point" else "center")
+        ax_heat.set_xlabel(xkey if xkey != "I_m" else "I_m (NCE bound constraint, nats)")
+        if ykey is None:
+            ax_heat.set_yticks([])
+        else:
+            ax_heat.set_yticks(range(len(ys)), [format_value(v) for v in ys])
+            ax_heat.set_ylabel(ykey if ykey != "I_n" else "I_n (KL bound constraint, nats)")
+        ax_heat.grid(False)
+        ax_heat.set_title("Final return over the grid")
+        fig.suptitle(f"Sensitivity of {method_label(algo, '')} on {env}, sweep "
+                     f"{sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder,
+            f"fig_d7_sensitivity_{safe_name(sweep)}_{safe_name(algo)}_{safe_name(env)}",
+            "Fig. D7",
+            f"Sensitivity to {', '.join(keys)} ({method_label(algo, '')}, {env}, sweep "
+            f"{sweep_label(sweep)}): learning curves per grid point, and the final return "
+            "per grid point (mean over seeds)."))
+    if not out.figures:
+        out.notes.append("Fig. D7: no (sweep, algo, task) has two or more grid points")
+    return out
+
+
+# ----------------------------------------------------------------------------- D8
+
+D8_ALGOS = ("cprl", "non_infonce")
+
+
+def fig_d8(results: Results, folder: Path) -> FigureSet:
+    """Fig. D8: the KL bound (drawn as −KL, against I_n) and the NCE bound (against I_m)
+    from train.csv, mean ± SE over seeds, and the multipliers α and β, per (sweep, task),
+    for the methods whose constraints are I_m / I_n (cprl, non_infonce)."""
+    out = FigureSet()
+    train = results.train
+    if train.empty:
+        out.notes.append("Fig. D8: no run has train.csv rows")
+        return out
+    train = train[train["algo"].isin(D8_ALGOS)]
+    has_bound = train[["kl", "nce"]].notna().any(axis=1)
+    train = train[has_bound | train["run_id"].isin(train.loc[has_bound, "run_id"])]
+    if train.empty:
+        out.notes.append("Fig. D8: no cprl/non_infonce run logged kl or nce in train.csv")
+        return out
+    configs = {r.run_id: r.config for r in results.runs}
+    groups = sorted(train.groupby(["sweep", "env"]),
+                    key=lambda kv: (sweep_sort_key(kv[0][0]), task_sort_key(kv[0][1])))
+    for (sweep, env), part in groups:
+        rows = method_rows(part)
+        styles = _style_for(rows)
+        fig, axes = _new_figure(4, ncols=2, panel=(5.4, 3.4), sharex=True)
+        panels = (("kl", "KL bound −KL (nats)", "I_n", lambda v: -v),
+                  ("nce", "InfoNCE bound (nats)", "I_m", None),
+                  ("alpha", "α (NCE multiplier)", None, None),
+                  ("beta", "β (KL multiplier)", None, None))
+        for ax, (column, ylabel, constraint, transform) in zip(axes, panels, strict=True):
+            drawn = False
+            for algo, grid in rows:
+                sub = part[(part["algo"] == algo) & (part["grid"] == grid)]
+                drawn |= _plot_curve(ax, sub, column, method_label(algo, grid),
+                                     styles[(algo, grid)], transform)
+            if constraint is not None:
+                levels = sorted({float(configs[rid][constraint]) for rid in
+                                 part["run_id"].unique()
+                                 if isinstance(configs[rid].get(constraint), (int, float))})
+                for level in levels:
+                    ax.axhline(level, color="black", ls="--", lw=1.0)
+                    ax.annotate(f"{constraint} = {level:g}", (1.0, level),
+                                xycoords=("axes fraction", "data"), ha="right",
+                                va="bottom", fontsize=8)
+            if column in ("alpha", "beta") and drawn:
+                positive = part[column].dropna()
+                if not positive.empty and (positive > 0).all():
+                    ax.set_yscale("log")
+            if not drawn:
+                ax.text(0.5, 0.5, f"no {column} logged", transform=ax.transAxes,
+                        ha="center", va="center")
+            ax.set_ylabel(ylabel)
+            if column in ("alpha", "beta"):
+                ax.set_xlabel(STEP_LABEL)
+            _sci_steps(ax)
+        fig.suptitle(f"Predictive-information bounds, {env}, sweep {sweep_label(sweep)}")
+        _figure_legend(fig, axes)
+        out.figures.append(_save(
+            fig, folder, f"fig_d8_bounds_{safe_name(sweep)}_{safe_name(env)}", "Fig. D8",
+            f"KL bound (−KL, dashed line I_n) and InfoNCE bound (dashed line I_m) during "
+            f"training, and the multipliers α and β; {env}, sweep {sweep_label(sweep)}; "
+            "mean ± SE over seeds."))
+    return out

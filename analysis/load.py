@@ -1,0 +1,409 @@
+"""Find every run below a folder and join its SPEC section 7 files into tidy tables.
+
+A *run folder* is any folder, at any depth, that holds both `config.json` and `eval.csv`
+(`train.csv` and `trajectories.npz` are optional: a run in progress may lack them). Only
+these four files are ever opened. Ray's own files (`result.json`, `params.json`,
+`progress.csv`, `events.out.tfevents*`, `experiment_state*.json`, `tuner.pkl`,
+`basic-variant-state*.json`) and `checkpoint/` folders are never read, and hidden folders
+and `checkpoint*/` folders are not even entered.
+
+Keys of a run:
+
+- `sweep`: config.json's `sweep` key when it is a non-empty string. Otherwise, with `rel`
+  the run folder's path relative to the given root: its first component when `rel` has two
+  or more components (`results/ablation_In/<trial>/` -> `ablation_In`); the root folder's
+  own name when the run sits directly in the root (so `cprl-report results/ablation_In`
+  labels those trials `ablation_In` too); "" when the root itself is the run.
+- `algo`, `env`, `seed`: from config.json.
+- `grid`: the values of the config keys that vary across the runs of the same
+  (sweep, algo, env), seed and bookkeeping keys (`NOT_GRID_KEYS`) aside, as a label
+  "I_m=-1.4,I_n=-5.0" (keys sorted). "" when nothing varies.
+
+Damage is contained per run: a bad config.json or eval.csv skips that run with a reason; a
+cut-off last line or a malformed row of a CSV is dropped with a note; nothing is guessed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+EVAL_COLUMNS = ("step", "return_mean", "return_std", "length_mean", "cot_mean", "cot_se",
+                "bz2_bytes", "bz2_action_bytes")
+TRAIN_COLUMNS = ("step", "critic_loss", "actor_loss", "kl", "nce", "alpha", "beta",
+                 "entropy_coef", "sps")
+RUN_FILES = ("config.json", "eval.csv", "train.csv", "trajectories.npz")
+# Config keys that never define a grid point: the seed itself and bookkeeping.
+NOT_GRID_KEYS = frozenset({
+    "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
+    "logdir", "log_dir", "trial", "trial_id", "trial_name", "resume", "restart", "address",
+    "checkpoint_every", "log_every",
+})
+KEY_COLUMNS = ("sweep", "algo", "env", "grid", "seed")
+
+
+class LoadError(ValueError):
+    """A file that cannot be used; `str(err)` is one line."""
+
+
+@dataclass
+class CsvTable:
+    frame: pd.DataFrame
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Run:
+    run_id: str  # path relative to the root, posix style ("." for the root itself)
+    path: Path
+    sweep: str
+    algo: str
+    env: str
+    seed: int
+    config: dict[str, Any]
+    evals: pd.DataFrame
+    train: pd.DataFrame | None
+    trajectories: Path | None
+    status: str  # "complete" or "in progress"
+    total_steps: float  # the run's training length (config `steps`)
+    notes: list[str] = field(default_factory=list)
+    grid: str = ""
+    grid_values: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def last_step(self) -> float:
+        return float(self.evals["step"].max())
+
+
+@dataclass
+class Skipped:
+    path: str
+    reason: str
+
+
+@dataclass
+class Results:
+    root: Path
+    runs: list[Run]
+    skipped: list[Skipped]
+    grid_keys: dict[tuple[str, str, str], list[str]]
+
+    @property
+    def runs_table(self) -> pd.DataFrame:
+        """One row per usable run: keys, status, length, files present, notes."""
+        rows = [{
+            "run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.env,
+            "grid": r.grid, "seed": r.seed, "status": r.status, "steps": r.total_steps,
+            "last_eval_step": r.last_step, "n_evals": len(r.evals),
+            "n_train_rows": 0 if r.train is None else len(r.train),
+            "has_trajectories": r.trajectories is not None, "notes": "; ".join(r.notes),
+        } for r in self.runs]
+        columns = ["run_id", "sweep", "algo", "env", "grid", "seed", "status", "steps",
+                   "last_eval_step", "n_evals", "n_train_rows", "has_trajectories", "notes"]
+        return pd.DataFrame(rows, columns=columns)
+
+    @property
+    def evals(self) -> pd.DataFrame:
+        """Every evaluation row of every run, tidy: keys + status + eval.csv columns."""
+        return _tidy(self.runs, "evals", EVAL_COLUMNS)
+
+    @property
+    def train(self) -> pd.DataFrame:
+        """Every train.csv row of every run that has one, tidy like `evals`."""
+        return _tidy(self.runs, "train", TRAIN_COLUMNS)
+
+
+def _tidy(runs: list[Run], attr: str, columns: tuple[str, ...]) -> pd.DataFrame:
+    frames = []
+    for r in runs:
+        frame = getattr(r, attr)
+        if frame is None or frame.empty:
+            continue
+        frame = frame.copy()
+        for i, key in enumerate(("run_id", *KEY_COLUMNS, "status")):
+            frame.insert(i, key, getattr(r, key))
+        frames.append(frame)
+    if not frames:
+        return pd.DataFrame(columns=["run_id", *KEY_COLUMNS, "status", *columns])
+    return pd.concat(frames, ignore_index=True)
+
+
+# ----------------------------------------------------------------------------- CSV reading
+
+def _parse_number(text: str) -> float:
+    text = text.strip()
+    if text == "" or text.lower() in ("nan", "none", "null"):
+        return math.nan
+    return float(text)  # ValueError for garbage
+
+
+def read_csv(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> CsvTable:
+    """Read a trainer CSV defensively; raise LoadError when it cannot be used at all.
+
+    - The last line counts only when it ends in a newline: a line without one was cut off
+      mid-write and is dropped (its numbers may be cut too, so none is kept).
+    - A row with the wrong number of fields or a non-numeric value is dropped, with a note.
+    - Empty cells are NaN (a method's missing column). Rows are sorted by step; when a step
+      appears twice (a resumed writer), the later row wins, with a note.
+    - Columns in `known` that the header lacks are added as NaN; extra columns are kept.
+    """
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise LoadError(f"{path.name}: cannot read ({err.strerror or err})") from err
+    text = raw.decode("utf-8", errors="replace")
+    if not text.strip():
+        raise LoadError(f"{path.name} is empty")
+    pieces = text.split("\n")
+    notes: list[str] = []
+    tail = pieces.pop()  # "" when the file ends in a newline, else a cut-off line
+    if tail.strip():
+        notes.append(f"{path.name}: dropped the cut-off last line")
+    lines = [(i + 1, p.rstrip("\r")) for i, p in enumerate(pieces)]
+    lines = [(n, p) for n, p in lines if p.strip()]
+    if not lines:
+        raise LoadError(f"{path.name} has no complete header line")
+    header = [h.strip() for h in lines[0][1].split(",")]
+    if len(set(header)) != len(header) or any(h == "" for h in header):
+        raise LoadError(f"{path.name}: bad header {lines[0][1][:80]!r}")
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise LoadError(f"{path.name}: missing column(s) {', '.join(missing)}")
+    rows: list[list[float]] = []
+    bad: list[int] = []
+    step_at = header.index("step")
+    for number, line in lines[1:]:
+        fields = line.split(",")
+        if len(fields) != len(header):
+            bad.append(number)
+            continue
+        try:
+            values = [_parse_number(v) for v in fields]
+        except ValueError:
+            bad.append(number)
+            continue
+        if not math.isfinite(values[step_at]):
+            bad.append(number)
+            continue
+        rows.append(values)
+    if bad:
+        shown = ", ".join(map(str, bad[:5])) + (" ..." if len(bad) > 5 else "")
+        notes.append(f"{path.name}: dropped {len(bad)} malformed row(s) (line {shown})")
+    frame = pd.DataFrame(np.array(rows, dtype=float).reshape(len(rows), len(header)),
+                         columns=header)
+    for column in known:
+        if column not in frame.columns:
+            frame[column] = math.nan
+    ordered = [c for c in known] + [c for c in header if c not in known]
+    frame = frame[ordered]
+    n_before = len(frame)
+    frame = frame.drop_duplicates(subset="step", keep="last")
+    if len(frame) < n_before:
+        notes.append(f"{path.name}: {n_before - len(frame)} repeated step(s), kept the later row")
+    frame = frame.sort_values("step", kind="stable").reset_index(drop=True)
+    return CsvTable(frame, notes)
+
+
+# ----------------------------------------------------------------------------- discovery
+
+def find_candidates(root: Path, exclude: tuple[Path, ...] = ()) -> list[Path]:
+    """Folders below `root` (included) that hold config.json or eval.csv, sorted.
+
+    Hidden folders, `checkpoint*` folders and the `exclude` folders (the report's own
+    output) are not entered. Symlinked folders are not followed.
+    """
+    excluded = {p.resolve() for p in exclude}
+    found: list[Path] = []
+    for here, dirs, files in os.walk(root, followlinks=False):
+        here_path = Path(here)
+        dirs[:] = sorted(
+            d for d in dirs
+            if not d.startswith(".") and not d.lower().startswith("checkpoint")
+            and (here_path / d).resolve() not in excluded
+        )
+        if "config.json" in files or "eval.csv" in files:
+            found.append(here_path)
+    return sorted(found)
+
+
+def _sweep_name(root: Path, folder: Path, config: dict[str, Any]) -> str:
+    sweep = config.get("sweep")
+    if isinstance(sweep, str) and sweep.strip():
+        return sweep.strip()
+    rel = folder.relative_to(root)
+    if len(rel.parts) >= 2:
+        return rel.parts[0]
+    if len(rel.parts) == 1:
+        return root.resolve().name
+    return ""
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8", errors="replace"))
+    except OSError as err:
+        raise LoadError(f"config.json: cannot read ({err.strerror or err})") from err
+    except json.JSONDecodeError as err:
+        raise LoadError(f"config.json: invalid JSON (line {err.lineno}: {err.msg})") from err
+    if not isinstance(data, dict):
+        raise LoadError("config.json: not a JSON object")
+    for key in ("algo", "env"):
+        if not isinstance(data.get(key), str) or not data[key].strip():
+            raise LoadError(f"config.json: missing or empty {key!r}")
+    seed = data.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, (int, float)) or seed != int(seed):
+        raise LoadError(f"config.json: 'seed' must be an integer, got {seed!r}")
+    return data
+
+
+def _status(evals: pd.DataFrame, config: dict[str, Any]) -> tuple[str, float, list[str]]:
+    """(status, total_steps, notes). A run is complete when no further evaluation is due:
+    last eval step > steps - eval_every. Otherwise it is in progress (or was stopped)."""
+    last = float(evals["step"].max())
+    steps = config.get("steps")
+    every = config.get("eval_every")
+    if not isinstance(steps, (int, float)) or isinstance(steps, bool) or steps <= 0:
+        return "complete", last, ["config.json has no 'steps'; took the last eval step"]
+    if not isinstance(every, (int, float)) or isinstance(every, bool) or every <= 0:
+        diffs = np.diff(evals["step"].to_numpy())
+        every = float(np.median(diffs)) if len(diffs) else 0.0
+    if last > float(steps) - float(every):
+        return "complete", float(steps), []
+    return "in progress", float(steps), [f"in progress: last eval at step {last:g} of "
+                                         f"{float(steps):g}"]
+
+
+def load_run(root: Path, folder: Path) -> Run:
+    """Load one run folder; raise LoadError (one line) when it cannot be used."""
+    run_id = folder.relative_to(root).as_posix()
+    config_path, eval_path = folder / "config.json", folder / "eval.csv"
+    if not config_path.is_file():
+        raise LoadError("eval.csv without config.json")
+    config = _read_config(config_path)
+    if not eval_path.is_file():
+        raise LoadError("config.json without eval.csv (not started, or no evaluation yet)")
+    evals = read_csv(eval_path, ("step", "return_mean"), EVAL_COLUMNS)
+    notes = list(evals.notes)
+    if evals.frame.empty:
+        raise LoadError("eval.csv has no complete evaluation row yet (in progress?)")
+    train = None
+    train_path = folder / "train.csv"
+    if train_path.is_file():
+        try:
+            table = read_csv(train_path, ("step",), TRAIN_COLUMNS)
+            train = table.frame
+            notes += table.notes
+        except LoadError as err:
+            notes.append(f"train.csv ignored: {err}")
+    else:
+        notes.append("no train.csv")
+    traj = folder / "trajectories.npz"
+    status, total, status_notes = _status(evals.frame, config)
+    return Run(
+        run_id=run_id, path=folder, sweep=_sweep_name(root, folder, config),
+        algo=config["algo"].strip(), env=config["env"].strip(), seed=int(config["seed"]),
+        config=config, evals=evals.frame, train=train,
+        trajectories=traj if traj.is_file() else None, status=status, total_steps=total,
+        notes=status_notes + notes,
+    )
+
+
+# ----------------------------------------------------------------------------- grid points
+
+def format_value(value: Any) -> str:
+    """A config value as it appears in a grid label: shortest float repr, JSON otherwise."""
+    if isinstance(value, bool) or value is None:
+        return json.dumps(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (int, str)):
+        return str(value)
+    return json.dumps(value, sort_keys=True)
+
+
+_MISSING = object()
+
+
+def assign_grid(runs: list[Run]) -> dict[tuple[str, str, str], list[str]]:
+    """Set each run's `grid` / `grid_values`; return the varying keys per (sweep, algo, env)."""
+    groups: dict[tuple[str, str, str], list[Run]] = {}
+    for r in runs:
+        groups.setdefault((r.sweep, r.algo, r.env), []).append(r)
+    varying: dict[tuple[str, str, str], list[str]] = {}
+    for key, members in groups.items():
+        names = sorted({k for r in members for k in r.config} - NOT_GRID_KEYS
+                       - {"algo", "env"})
+        keys = []
+        for name in names:
+            seen = {json.dumps(r.config.get(name, _MISSING), sort_keys=True, default=str)
+                    for r in members}
+            if len(seen) > 1:
+                keys.append(name)
+        varying[key] = keys
+        for r in members:
+            r.grid_values = {k: r.config.get(k) for k in keys}
+            r.grid = ",".join(f"{k}={format_value(r.config.get(k))}" for k in keys)
+    return varying
+
+
+def _dedupe(runs: list[Run]) -> tuple[list[Run], list[Skipped]]:
+    """Keep one run per (sweep, algo, env, grid, seed): the one with the most evaluations
+    (then the latest last step, then the first path); the others are skipped."""
+    best: dict[tuple, Run] = {}
+    skipped: list[Skipped] = []
+    for r in sorted(runs, key=lambda r: r.run_id):
+        key = (r.sweep, r.algo, r.env, r.grid, r.seed)
+        if key not in best:
+            best[key] = r
+            continue
+        old = best[key]
+        if (len(r.evals), r.last_step) > (len(old.evals), old.last_step):
+            best[key], r = r, old
+        skipped.append(Skipped(r.run_id, f"duplicate of {best[key].run_id} (same sweep, "
+                                         "algo, env, grid point and seed)"))
+    kept = sorted(best.values(), key=lambda r: r.run_id)
+    return kept, skipped
+
+
+def load_results(root: Path | str, exclude: tuple[Path, ...] = ()) -> Results:
+    """Load every run below `root`. Never raises for a bad run: it lands in `skipped`."""
+    root = Path(root)
+    runs: list[Run] = []
+    skipped: list[Skipped] = []
+    for folder in find_candidates(root, exclude):
+        rel = folder.relative_to(root).as_posix()
+        try:
+            runs.append(load_run(root, folder))
+        except LoadError as err:
+            skipped.append(Skipped(rel, str(err)))
+        except Exception as err:  # one bad run must not stop the report
+            skipped.append(Skipped(rel, f"unreadable ({type(err).__name__}: {err})"))
+    grid_keys = assign_grid(runs)
+    runs, duplicates = _dedupe(runs)
+    return Results(root=root, runs=runs, skipped=skipped + duplicates, grid_keys=grid_keys)
+
+
+def load_actions(path: Path, episode: int = 0) -> np.ndarray:
+    """The (T, act_dim) actions of one saved evaluation episode, without pickle."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            key = f"ep{episode}_actions"
+            if key not in data.files:
+                raise LoadError(f"{path.name}: no {key}")
+            actions = np.asarray(data[key], dtype=float)
+    except LoadError:
+        raise
+    except Exception as err:  # a damaged archive is one bad run
+        raise LoadError(f"{path.name}: unreadable ({type(err).__name__})") from err
+    if actions.ndim == 1:
+        actions = actions[:, None]
+    if actions.ndim != 2 or actions.shape[0] == 0:
+        raise LoadError(f"{path.name}: {key} has shape {actions.shape}")
+    return actions

@@ -1,0 +1,79 @@
+"""Names, order and colours of methods and tasks, shared by every table and figure."""
+
+from __future__ import annotations
+
+# Paper order first (Table D2 lists CPRL, LZSAC, RPC, VIB), then the baseline and ablations.
+ALGO_ORDER = ("cprl", "lzsac", "rpc", "vib", "sac", "non_infonce", "non_cp")
+DISPLAY = {
+    "cprl": "CPRL",
+    "sac": "SAC",
+    "rpc": "RPC",
+    "vib": "VIB",
+    "lzsac": "LZSAC",
+    "non_infonce": "Non-InfoNCE",
+    "non_cp": "Non-CP",
+}
+# One colour per method, everywhere (colour-blind-friendly Tableau hues).
+COLORS = {
+    "cprl": "#d62728",
+    "lzsac": "#ff7f0e",
+    "rpc": "#1f77b4",
+    "vib": "#2ca02c",
+    "sac": "#7f7f7f",
+    "non_infonce": "#9467bd",
+    "non_cp": "#8c564b",
+}
+_EXTRA_COLORS = ("#17becf", "#bcbd22", "#e377c2", "#393b79", "#637939", "#8c6d31")
+LINESTYLES = ("-", "--", ":", "-.")
+
+PAPER_TASKS = ("Walker2d-v5", "Swimmer-v5", "Hopper-v5", "Ant-v5", "HalfCheetah-v5",
+               "Humanoid-v5")
+ABLATION_ALGOS = ("cprl", "non_infonce", "non_cp")
+# SPEC section 5's sweeps, in the paper's order; other sweeps follow alphabetically.
+SWEEP_ORDER = ("main", "ablation_components", "ablation_Im", "ablation_In", "lower_bounds")
+
+
+def display_name(algo: str) -> str:
+    """The paper's name of an algo (unknown names pass through)."""
+    return DISPLAY.get(algo, algo)
+
+
+def algo_sort_key(algo: str) -> tuple[int, str]:
+    return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), algo)
+
+
+def task_sort_key(env: str) -> tuple[int, str]:
+    return (PAPER_TASKS.index(env) if env in PAPER_TASKS else len(PAPER_TASKS), env)
+
+
+def sweep_sort_key(sweep: str) -> tuple[int, str]:
+    return (SWEEP_ORDER.index(sweep) if sweep in SWEEP_ORDER else len(SWEEP_ORDER), sweep)
+
+
+def color(algo: str) -> str:
+    """The colour of a method; unknown algos get a stable colour from a spare palette."""
+    if algo in COLORS:
+        return COLORS[algo]
+    return _EXTRA_COLORS[sum(map(ord, algo)) % len(_EXTRA_COLORS)]
+
+
+def method_label(algo: str, grid: str) -> str:
+    """A table row / legend label: the display name, plus the grid point when there is one."""
+    return display_name(algo) if not grid else f"{display_name(algo)} ({grid})"
+
+
+MPL_RC = {
+    "font.size": 11,
+    "axes.titlesize": 12,
+    "axes.labelsize": 11,
+    "legend.fontsize": 9,
+    "xtick.labelsize": 9,
+    "ytick.labelsize": 9,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "figure.dpi": 100,
+    "savefig.dpi": 110,
+    "savefig.bbox": "tight",
+}

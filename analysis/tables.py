@@ -1,0 +1,400 @@
+"""Table D2 (mean ± SE, and IQM with a bootstrap interval), CoT and normalized bzip2 tables.
+
+Every table is built per sweep: rows are methods (algo, plus the grid point when the sweep
+has several), columns are tasks. A table kind is written once as Markdown, CSV (long, one
+row per cell, full precision) and LaTeX (booktabs), with one section per sweep.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from analysis import stats
+from analysis.load import Results
+from analysis.style import algo_sort_key, method_label, sweep_sort_key, task_sort_key
+
+DASH = "—"
+
+
+@dataclass
+class Options:
+    final_window: float = stats.DEFAULT_FINAL_WINDOW
+    include_incomplete: bool = False
+    bootstrap_reps: int = 10_000
+    bootstrap_seed: int = 0
+
+
+# ----------------------------------------------------------------------------- per run
+
+def run_finals(results: Results, options: Options) -> pd.DataFrame:
+    """One row per run: its final-window scores (see stats.final_score) of the return, the
+    CoT and both bzip2 sizes, and `used`: whether it enters the final tables (complete
+    runs; in-progress ones too with --include-incomplete)."""
+    rows = []
+    for r in results.runs:
+        steps = r.evals["step"].to_numpy()
+        row = {"run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.env,
+               "grid": r.grid, "seed": r.seed, "status": r.status,
+               "used": r.status == "complete" or options.include_incomplete}
+        for name, column in (("final_return", "return_mean"), ("cot", "cot_mean"),
+                             ("bz2", "bz2_bytes"), ("bz2_action", "bz2_action_bytes")):
+            value, n, fell_back = stats.final_score(steps, r.evals[column].to_numpy(),
+                                                    r.total_steps, options.final_window)
+            row[name] = value
+            if name == "final_return":
+                row["n_window_evals"] = n
+                row["window_fallback"] = fell_back
+        rows.append(row)
+    columns = ["run_id", "sweep", "algo", "env", "grid", "seed", "status", "used",
+               "final_return", "n_window_evals", "window_fallback", "cot", "bz2", "bz2_action"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def grid_sort_key(grid: str) -> tuple:
+    """Sort grid labels by their numeric values where they have them."""
+    key = []
+    for part in grid.split(",") if grid else []:
+        name, _, value = part.partition("=")
+        try:
+            key.append((name, 0, float(value), ""))
+        except ValueError:
+            key.append((name, 1, 0.0, value))
+    return tuple(key)
+
+
+def method_rows(frame: pd.DataFrame) -> list[tuple[str, str]]:
+    """The (algo, grid) pairs of a frame in display order."""
+    pairs = {(a, g) for a, g in zip(frame["algo"], frame["grid"], strict=True)}
+    return sorted(pairs, key=lambda p: (algo_sort_key(p[0]), grid_sort_key(p[1])))
+
+
+def sorted_sweeps(sweeps) -> list[str]:
+    return sorted(set(sweeps), key=sweep_sort_key)
+
+
+def sorted_tasks(envs) -> list[str]:
+    return sorted(set(envs), key=task_sort_key)
+
+
+# ----------------------------------------------------------------------------- formatting
+
+def decimals_for(x: float) -> int:
+    """Display precision: 0 decimals from 100 up, 1 from 10, 2 from 1, else 3."""
+    a = abs(x)
+    if not math.isfinite(a):
+        return 0
+    return 0 if a >= 100 else 1 if a >= 10 else 2 if a >= 1 else 3
+
+
+def fmt(x: float, decimals: int) -> str:
+    text = f"{x:.{decimals}f}"
+    return "0" if text.strip("-0.") == "" and decimals == 0 else text
+
+
+def mean_se_text(mean: float, se: float, n: int, decimals: int | None = None) -> str:
+    """'5964 ± 266 (n=5)'; a single seed has no SE: '5964 (n=1)'. Up to two more
+    decimals than `decimals_for(mean)` are shown so that a small SE is not printed as 0."""
+    d = decimals_for(mean) if decimals is None else decimals
+    if math.isfinite(se) and 0 < se < 10.0 ** -d:
+        d = min(d + 2, -math.floor(math.log10(se)))
+    if math.isfinite(se):
+        return f"{fmt(mean, d)} ± {fmt(se, d)} (n={n})"
+    return f"{fmt(mean, d)} (n={n})"
+
+
+# ----------------------------------------------------------------------------- tables
+
+@dataclass
+class Cell:
+    text: str
+    bold: bool = False
+
+
+@dataclass
+class Table:
+    """One sweep's section of a table kind."""
+
+    kind: str
+    title: str
+    sweep: str
+    columns: list[str]
+    rows: list[tuple[str, str]]  # (algo, grid)
+    cells: dict[tuple[int, str], Cell]
+    long: pd.DataFrame
+    notes: list[str] = field(default_factory=list)
+
+    def row_label(self, i: int) -> str:
+        return method_label(*self.rows[i])
+
+
+@dataclass
+class TableKind:
+    kind: str
+    title: str
+    paper_item: str
+    sections: list[Table]
+    notes: list[str] = field(default_factory=list)
+
+
+def _cell_groups(finals: pd.DataFrame, value: str):
+    """Yield (sweep, sub-frame) for the used runs, sweeps sorted."""
+    used = finals[finals["used"]]
+    for sweep in sorted_sweeps(used["sweep"]):
+        yield sweep, used[used["sweep"] == sweep]
+
+
+def _seeds(group: pd.DataFrame, value: str) -> tuple[np.ndarray, list[int], int]:
+    ok = group[np.isfinite(group[value].to_numpy(dtype=float))]
+    return ok[value].to_numpy(dtype=float), sorted(ok["seed"].tolist()), len(group)
+
+
+def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
+    """Table D2: per cell, mean ± SE over seeds of the runs' final-window returns; bold by
+    the SPEC rule within each task column."""
+    sections = []
+    for sweep, frame in _cell_groups(finals, "final_return"):
+        rows, tasks = method_rows(frame), sorted_tasks(frame["env"])
+        cells, records = {}, []
+        for env in tasks:
+            column = []
+            for algo, grid in rows:
+                group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
+                              & (frame["env"] == env)]
+                x, seeds, _ = _seeds(group, "final_return")
+                mean, se, n = stats.mean_se(x)
+                column.append({"algo": algo, "grid": grid, "env": env, "mean": mean,
+                               "se": se, "n": n, "seeds": " ".join(map(str, seeds))})
+            bold = stats.bold_mask([c["mean"] for c in column], [c["se"] for c in column])
+            for i, record in enumerate(column):
+                record["bold"] = bool(bold[i])
+                cells[(i, env)] = (Cell(mean_se_text(record["mean"], record["se"],
+                                                     record["n"]), record["bold"])
+                                   if record["n"] else Cell(DASH))
+            records += column
+        long = pd.DataFrame(records)
+        long.insert(0, "sweep", sweep)
+        sections.append(Table("d2_return", "Final return (mean ± SE over seeds)", sweep,
+                              tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
+    return TableKind("table_d2_return", "Table D2: final return, mean ± SE over seeds",
+                     "Table D2", sections, [_window_note(options)])
+
+
+def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
+    """Table D2 (robust companion): IQM of the seeds' final returns with a 95% percentile
+    interval from a stratified bootstrap over seeds (the task is the stratum)."""
+    sections = []
+    for sweep, frame in _cell_groups(finals, "final_return"):
+        rows, tasks = method_rows(frame), sorted_tasks(frame["env"])
+        cells, records = {}, []
+        for env in tasks:
+            for i, (algo, grid) in enumerate(rows):
+                group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
+                              & (frame["env"] == env)]
+                x, seeds, _ = _seeds(group, "final_return")
+                n = int(x.size)
+                value = float(stats.iqm(x)) if n else math.nan
+                lo = hi = math.nan
+                if n >= 2:
+                    lo, hi = stats.stratified_bootstrap_ci(
+                        [x], stats.iqm, reps=options.bootstrap_reps,
+                        seed=options.bootstrap_seed)
+                if n == 0:
+                    text = DASH
+                else:
+                    d = decimals_for(value)
+                    interval = (f" [{fmt(lo, d)}, {fmt(hi, d)}]" if math.isfinite(lo)
+                                else "")
+                    text = f"{fmt(value, d)}{interval} (n={n})"
+                cells[(i, env)] = Cell(text)
+                records.append({"algo": algo, "grid": grid, "env": env, "iqm": value,
+                                "ci_low": lo, "ci_high": hi, "n": n,
+                                "seeds": " ".join(map(str, seeds))})
+        long = pd.DataFrame(records)
+        long.insert(0, "sweep", sweep)
+        sections.append(Table("d2_iqm", "Final return, IQM [95% bootstrap CI]", sweep,
+                              tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
+    note = (f"IQM = scipy.stats.trim_mean(x, 0.25) over seeds; 95% percentile interval of "
+            f"{options.bootstrap_reps} stratified-bootstrap replicates (seed "
+            f"{options.bootstrap_seed}); no interval for a single seed.")
+    return TableKind("table_d2_iqm", "Table D2 (IQM): final return, IQM with 95% "
+                     "stratified-bootstrap interval", "Table D2", sections,
+                     [_window_note(options), note])
+
+
+def _value_table(finals: pd.DataFrame, options: Options, value: str, kind: str, title: str,
+                 paper_item: str, normalize: bool, what: str) -> TableKind:
+    sections, notes = [], []
+    for sweep, frame in _cell_groups(finals, value):
+        rows, all_tasks = method_rows(frame), sorted_tasks(frame["env"])
+        tasks = [t for t in all_tasks
+                 if np.isfinite(frame.loc[frame["env"] == t, value].to_numpy(float)).any()]
+        dropped = [t for t in all_tasks if t not in tasks]
+        section_notes = []
+        if dropped:
+            section_notes.append(f"no {what} values for {', '.join(dropped)} "
+                                 "(non-MuJoCo task, or undefined)")
+        if not tasks:
+            notes.append(f"sweep {sweep or '(none)'}: no {what} values, table left out")
+            continue
+        cells, records = {}, []
+        for env in tasks:
+            stats_rows = []
+            for algo, grid in rows:
+                group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
+                              & (frame["env"] == env)]
+                x, seeds, n_runs = _seeds(group, value)
+                mean, se, n = stats.mean_se(x)
+                stats_rows.append((algo, grid, mean, se, n, seeds, n_runs))
+            means = [s[2] for s in stats_rows]
+            ses = [s[3] for s in stats_rows]
+            norm, norm_se = (stats.normalize_by_max(means, ses) if normalize
+                             else (np.asarray(means), np.asarray(ses)))
+            for i, (algo, grid, mean, se, n, seeds, n_runs) in enumerate(stats_rows):
+                if n:
+                    d = 3 if normalize else decimals_for(mean)
+                    text = mean_se_text(float(norm[i]), float(norm_se[i]), n, d)
+                elif n_runs:
+                    text = f"undefined ({n_runs} run{'s' if n_runs > 1 else ''})"
+                else:
+                    text = DASH
+                cells[(i, env)] = Cell(text)
+                record = {"algo": algo, "grid": grid, "env": env, "mean": mean, "se": se,
+                          "n": n, "runs": n_runs, "seeds": " ".join(map(str, seeds))}
+                if normalize:
+                    record.update({"normalized": float(norm[i]),
+                                   "normalized_se": float(norm_se[i])})
+                records.append(record)
+        long = pd.DataFrame(records)
+        long.insert(0, "sweep", sweep)
+        sections.append(Table(kind, title, sweep, tasks, rows, cells, long,
+                              section_notes + _missing_notes(rows, tasks, frame)))
+    return TableKind(f"table_{kind}", title, paper_item, sections,
+                     [_window_note(options)] + notes)
+
+
+def cot_table(finals: pd.DataFrame, options: Options) -> TableKind:
+    """CoT per method × task: mean ± SE over seeds of each run's final-window mean CoT
+    (evaluations with an undefined CoT are left out; lower is better, so no bold)."""
+    return _value_table(finals, options, "cot", "d3_cot",
+                        "Cost of transport (J/m), mean ± SE over seeds", "Fig. D3",
+                        False, "CoT")
+
+
+def bz2_table(finals: pd.DataFrame, options: Options, actions_only: bool = False
+              ) -> TableKind:
+    """Normalized bzip2 size per method × task (Fig. D5): the seeds' mean of each run's
+    final-window mean size, divided (with its SE) by the largest method mean of the task."""
+    if actions_only:
+        return _value_table(finals, options, "bz2_action", "d5_bz2_actions",
+                            "Normalized bzip2 size, actions only (largest method = 1)",
+                            "Fig. D5", True, "bzip2")
+    return _value_table(finals, options, "bz2", "d5_bz2",
+                        "Normalized bzip2 size, states + actions (largest method = 1)",
+                        "Fig. D5", True, "bzip2")
+
+
+def _window_note(options: Options) -> str:
+    return (f"Per run: mean over the evaluations with step > T − w, w = "
+            f"{options.final_window:g} steps (runs of T ≤ w: w = 10% of T).")
+
+
+def _missing_notes(rows, tasks, frame: pd.DataFrame) -> list[str]:
+    missing = []
+    for env in tasks:
+        for algo, grid in rows:
+            if not ((frame["algo"] == algo) & (frame["grid"] == grid)
+                    & (frame["env"] == env)).any():
+                missing.append(f"{method_label(algo, grid)} × {env}")
+    return [f"no runs for {', '.join(missing)}"] if missing else []
+
+
+def build_tables(finals: pd.DataFrame, options: Options) -> list[TableKind]:
+    return [return_table(finals, options), iqm_table(finals, options),
+            cot_table(finals, options), bz2_table(finals, options),
+            bz2_table(finals, options, actions_only=True)]
+
+
+# ----------------------------------------------------------------------------- rendering
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def to_markdown(kind: TableKind) -> str:
+    out = [f"# {kind.title}", ""]
+    out += [f"_{n}_" for n in kind.notes] + [""]
+    if not kind.sections:
+        out += ["No data for this table.", ""]
+    for t in kind.sections:
+        out += [f"## Sweep `{t.sweep or '(none)'}`", ""]
+        out.append("| Method | " + " | ".join(map(_md_escape, t.columns)) + " |")
+        out.append("| --- |" + " --- |" * len(t.columns))
+        for i in range(len(t.rows)):
+            texts = []
+            for env in t.columns:
+                c = t.cells[(i, env)]
+                texts.append(f"**{_md_escape(c.text)}**" if c.bold else _md_escape(c.text))
+            out.append(f"| {_md_escape(t.row_label(i))} | " + " | ".join(texts) + " |")
+        out.append("")
+        out += [f"- {n}" for n in t.notes]
+        if t.notes:
+            out.append("")
+    return "\n".join(out)
+
+
+_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+        "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+        "^": r"\textasciicircum{}"}
+
+
+def tex_escape(text: str) -> str:
+    out = "".join(_TEX.get(ch, ch) for ch in text)
+    return out.replace("±", r"$\pm$").replace(DASH, "--").replace("×", r"$\times$")
+
+
+def to_latex(kind: TableKind) -> str:
+    out = [f"% {kind.title} ({kind.paper_item}). Generated by cprl-report; needs booktabs."]
+    for t in kind.sections:
+        out += ["\\begin{table}[t]", "\\centering", "\\small",
+                f"\\caption{{{tex_escape(t.title)}; sweep {tex_escape(t.sweep or '(none)')}}}",
+                "\\begin{tabular}{l" + "c" * len(t.columns) + "}", "\\toprule",
+                " & ".join(["Method"] + [tex_escape(c) for c in t.columns]) + " \\\\",
+                "\\midrule"]
+        for i in range(len(t.rows)):
+            texts = []
+            for env in t.columns:
+                c = t.cells[(i, env)]
+                texts.append(f"\\textbf{{{tex_escape(c.text)}}}" if c.bold
+                             else tex_escape(c.text))
+            out.append(" & ".join([tex_escape(t.row_label(i))] + texts) + " \\\\")
+        out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def to_csv_frame(kind: TableKind) -> pd.DataFrame:
+    if not kind.sections:
+        return pd.DataFrame(columns=["sweep", "method", "algo", "grid", "env"])
+    frames = []
+    for t in kind.sections:
+        long = t.long.copy()
+        long.insert(1, "method", [method_label(a, g) for a, g in
+                                  zip(long["algo"], long["grid"], strict=True)])
+        index = {(a, g): i for i, (a, g) in enumerate(t.rows)}
+        long["text"] = [t.cells[(index[(a, g)], e)].text for a, g, e in
+                        zip(long["algo"], long["grid"], long["env"], strict=True)]
+        frames.append(long)
+    return pd.concat(frames, ignore_index=True)
+
+
+def write_table(kind: TableKind, folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / f"{kind.kind}.md", folder / f"{kind.kind}.csv", folder / f"{kind.kind}.tex"]
+    paths[0].write_text(to_markdown(kind), encoding="utf-8")
+    to_csv_frame(kind).to_csv(paths[1], index=False)
+    paths[2].write_text(to_latex(kind), encoding="utf-8")
+    return paths
