@@ -312,8 +312,16 @@ def test_learns_inverted_pendulum_within_15k_steps(tmp_path, algo):
     cfg = make_config(algo, "InvertedPendulum-v5", 0, 15_000,
                       {"learning_starts": 1000, "eval_every": 1000, "eval_episodes": 5,
                        "checkpoint_every": 15_000})
-    train(cfg, tmp_path / algo, progress=False)
+    best = []
+
+    def on_eval(rows):
+        best.append(rows[0]["return_mean"])
+
+    # Stop at the first evaluation that reaches 900: the claim is "within 15k steps".
+    train(cfg, tmp_path / algo, on_eval=on_eval, progress=False,
+          should_stop=lambda: bool(best) and best[-1] >= 900)
     returns = [float(r["return_mean"]) for r in read_csv(tmp_path / algo / "eval.csv")]
+    assert returns == pytest.approx(best)
     assert max(returns) >= 900, returns
 
 
