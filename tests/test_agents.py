@@ -265,12 +265,13 @@ def test_model_input_gradient_reaches_encoder_only_when_enabled(option):
     assert rep.terms["kl"].requires_grad
 
 
-def test_update_only_steps_the_intended_parameters():
-    """A whole update leaves the target critic moving by tau and nothing unowned."""
+def test_target_critic_follows_by_tau_after_the_critic_step():
+    """Eq. C6: target <- target + tau (critic - target), with the critic after its step."""
     agent = make_agent("cprl")
     target_before = [p.clone() for p in agent.critic_target.parameters()]
     critic_before = [p.clone() for p in agent.critic.parameters()]
     agent.update(random_batch(b=32), SeedStreams([0], CPU))
     for t0, c0, t1, c1 in zip(target_before, critic_before, agent.critic_target.parameters(),
                               agent.critic.parameters(), strict=True):
-        torch.testing.assert_close(t1, t0 + 0.005 * (c1 - t0))  # Eq. C6 after the step
+        assert not torch.equal(c0, c1)  # the critic did step
+        torch.testing.assert_close(t1, t0 + 0.005 * (c1 - t0))
