@@ -85,6 +85,8 @@ def _save(fig: Figure, folder: Path, name: str, item: str, caption: str) -> Figu
     png, pdf = folder / f"{name}.png", folder / f"{name}.pdf"
     with mpl.rc_context(MPL_RC):
         fig.savefig(png, format="png")
+        # The PNG draw has settled the layout; keep it for the PDF instead of solving again.
+        fig.set_layout_engine("none")
         fig.savefig(pdf, format="pdf")
     return FigureFile(name, item, caption, png, pdf)
 

@@ -1,8 +1,9 @@
 """`report.html`: one self-contained page (no external URL; figures as base64 PNG data URIs).
 
 The page ends with a small inline script that, once the page has loaded, marks the root
-element with `data-images-status="all-decoded"` when every <img> is complete and has a
-natural width (else "broken"), plus the counts; the browser test reads those marks.
+element with `data-images-status="all-decoded"` when every <img> is complete, has a natural
+size, decodes and has an opaque last pixel row (else "broken"), plus the counts; the browser
+test reads those marks.
 """
 
 from __future__ import annotations
@@ -36,16 +37,36 @@ code { background: #f5f5f5; padding: 0 .2em; }
 """
 
 SCRIPT = """
+// Marks the root element once every figure has been checked: data-images-status is
+// 'all-decoded' when each image is complete, has a natural size, decodes, and its last
+// pixel row is opaque. The figures are opaque PNGs, so a transparent last row means the
+// data ended early (a truncated PNG still reports its size from its header alone).
+function lastRowOpaque(im) {
+  try {
+    var w = im.naturalWidth, c = document.createElement('canvas');
+    c.width = w; c.height = 1;
+    var ctx = c.getContext('2d');
+    ctx.drawImage(im, 0, im.naturalHeight - 1, w, 1, 0, 0, w, 1);
+    var d = ctx.getImageData(0, 0, w, 1).data;
+    for (var i = 3; i < d.length; i += 4) { if (d[i] === 0) { return false; } }
+    return true;
+  } catch (e) { return false; }
+}
 window.addEventListener('load', function () {
   var imgs = Array.prototype.slice.call(document.images);
-  var ok = imgs.filter(function (im) { return im.complete && im.naturalWidth > 0; });
   var root = document.documentElement;
   root.setAttribute('data-images-total', String(imgs.length));
-  root.setAttribute('data-images-decoded', String(ok.length));
-  root.setAttribute('data-images-status',
-                    ok.length === imgs.length ? 'all-decoded' : 'broken');
-  var mark = document.getElementById('image-status');
-  if (mark) { mark.textContent = ok.length + ' of ' + imgs.length + ' figures decoded'; }
+  Promise.all(imgs.map(function (im) {
+    return im.decode().then(function () {
+      return im.complete && im.naturalWidth > 0 && im.naturalHeight > 0 && lastRowOpaque(im);
+    }, function () { return false; });
+  })).then(function (ok) {
+    var n = ok.filter(Boolean).length;
+    root.setAttribute('data-images-decoded', String(n));
+    root.setAttribute('data-images-status', n === imgs.length ? 'all-decoded' : 'broken');
+    var mark = document.getElementById('image-status');
+    if (mark) { mark.textContent = n + ' of ' + imgs.length + ' figures decoded'; }
+  });
 });
 """
 

@@ -76,4 +76,6 @@ MPL_RC = {
     "figure.dpi": 100,
     "savefig.dpi": 110,
     "savefig.bbox": "tight",
+    "savefig.facecolor": "white",  # opaque PNGs: the page's decode check relies on it
+    "savefig.transparent": False,
 }
