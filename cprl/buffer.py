@@ -129,6 +129,29 @@ class ReplayBuffer:
             extras={"slots": slots},
         )
 
+    def action_history(self, slots: torch.Tensor,
+                       window: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The up to `window` stored actions of each sampled slot's episode that end at (and
+        include) the slot's own action, for LZ-SAC's compression bonus (SPEC section 3).
+
+        Returns (actions [K, B, window, act], length [K, B]) on the CPU. Row (k, b) is
+        right-aligned: its last `length` entries are a_{t-length+1} ... a_t of slot
+        slots[k, b]'s episode, oldest first, and the entries before them are zero. A window
+        never crosses an episode start (`step_in_episode`) and never reaches past the oldest
+        live slot of the ring (older slots have been overwritten by newer transitions)."""
+        k, c = self.k, self.capacity
+        slots = slots.cpu().long()
+        back = torch.arange(window - 1, -1, -1)  # window-1 ... 0 steps back, oldest first
+        window_slots = (slots.unsqueeze(-1) - back) % c  # [K, B, W]
+        rows = window_slots + (torch.arange(k) * c).view(k, 1, 1)
+        actions = self.action.view(k * c, self.act_dim).index_select(0, rows.reshape(-1))
+        actions = actions.view(k, slots.shape[1], window, self.act_dim)
+        in_episode = self.step_in_episode.gather(1, slots).long() + 1
+        in_ring = (slots - self.oldest_slot()) % c + 1
+        length = torch.minimum(in_episode, in_ring).clamp_(max=window)
+        valid = back.view(1, 1, window) < length.unsqueeze(-1)  # [K, B, W]
+        return actions.masked_fill_(~valid.unsqueeze(-1), 0.0), length
+
     # ----- checkpoints: only the filled part is saved -----
     def state_dict(self) -> dict:
         n = min(self.total + 1, self.capacity)

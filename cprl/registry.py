@@ -4,12 +4,20 @@ from __future__ import annotations
 
 from cprl.agents.cprl import CPRL
 from cprl.agents.latent import LatentSAC
+from cprl.agents.lzsac import LZSAC
+from cprl.agents.non_infonce import NonInfoNCE
+from cprl.agents.rpc import RPC
 from cprl.agents.sac import SAC
+from cprl.agents.vib import VIB
 from cprl.config import ConfigError
 
 ALGOS: dict[str, type[SAC]] = {
     "sac": SAC,
     "cprl": CPRL,
+    "rpc": RPC,
+    "vib": VIB,
+    "lzsac": LZSAC,
+    "non_infonce": NonInfoNCE,
     "non_cp": LatentSAC,
 }
 

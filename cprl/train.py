@@ -322,7 +322,11 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
 
             if step > cfg.learning_starts:
                 for _ in range(cfg.updates_per_step):
-                    metrics = agent.update(buffer.sample(cfg.batch_size, streams), streams)
+                    batch = buffer.sample(cfg.batch_size, streams)
+                    if getattr(agent, "needs_action_history", False):  # lzsac's windows
+                        batch.extras["action_history"] = buffer.action_history(
+                            batch.extras["slots"], agent.history_window)
+                    metrics = agent.update(batch, streams)
                     for name, value in metrics.items():
                         if name in sums:
                             sums[name].add_(value)
