@@ -174,6 +174,23 @@ def _replace(work: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def _check_out(root: Path, out: Path) -> None:
+    """Refuse an output folder whose replacement could destroy results: the results folder
+    itself or a folder above it, or an existing folder that is not an earlier report."""
+    root_r, out_r = root.resolve(), out.resolve()
+    if out_r == root_r or out_r in root_r.parents:
+        raise UsageError(f"--out {out}: would replace the results folder itself")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    if any(out.iterdir()) and not (out / "report.html").is_file():
+        raise UsageError(f"--out {out}: exists, is not empty and holds no report.html; "
+                         "refusing to replace it")
+    if next(out.rglob("config.json"), None) is not None:
+        raise UsageError(f"--out {out}: holds run folders (config.json); refusing to replace it")
+
+
 def run(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -183,8 +200,7 @@ def run(argv: list[str] | None = None) -> int:
     if not root.is_dir():
         raise UsageError(f"{root}: not a folder")
     out: Path = args.out if args.out is not None else root / "report"
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
+    _check_out(root, out)
     results = load_results(root, exclude=(out,))
     if not results.runs:
         detail = ""

@@ -37,6 +37,8 @@ from analysis.style import (  # noqa: E402
     task_sort_key,
 )
 from analysis.tables import (  # noqa: E402
+    decimals_for,
+    fmt,
     grid_sort_key,
     method_rows,
     sorted_sweeps,
@@ -474,8 +476,8 @@ def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
         ax_heat.set_facecolor("#dddddd")
         for i in range(len(ys)):
             for j in range(len(xs)):
-                text = (f"{mean[i, j]:.0f}\n(n={count[i, j]})" if count[i, j]
-                        else "no runs")
+                text = (f"{fmt(mean[i, j], decimals_for(mean[i, j]))}\n(n={count[i, j]})"
+                        if count[i, j] else "no runs")
                 ax_heat.text(j, i, text, ha="center", va="center", fontsize=8,
                              color="white" if count[i, j] else "black")
         ax_heat.set_xticks(range(len(xs)), [format_value(v) for v in xs],

@@ -28,18 +28,22 @@ def final_window(total_steps: float, window: float = DEFAULT_FINAL_WINDOW) -> fl
 
 
 def final_window_mask(steps: Sequence[float], total_steps: float,
-                      window: float = DEFAULT_FINAL_WINDOW) -> np.ndarray:
-    """Evaluations inside the final window: s_k > T − w (the half-open interval (T−w, T],
-    which holds exactly w / eval_every evaluations of a regular schedule)."""
+                      window: float = DEFAULT_FINAL_WINDOW,
+                      end: float | None = None) -> np.ndarray:
+    """Evaluations inside the final window: s_k > E − w with E = T (the half-open interval
+    (T−w, T], which holds exactly w / eval_every evaluations of a regular schedule). A run
+    still in progress passes its last evaluation step as E; w still comes from T."""
     s = np.asarray(steps, dtype=float)
-    return s > float(total_steps) - final_window(total_steps, window)
+    anchor = float(total_steps) if end is None else float(end)
+    return s > anchor - final_window(total_steps, window)
 
 
 def final_score(steps: Sequence[float], values: Sequence[float], total_steps: float,
-                window: float = DEFAULT_FINAL_WINDOW) -> tuple[float, int, bool]:
+                window: float = DEFAULT_FINAL_WINDOW,
+                end: float | None = None) -> tuple[float, int, bool]:
     """A run's final score: the mean of v_k over evaluations in the final window.
 
-        score = (1/|K|) Σ_{k∈K} v_k,  K = {k : s_k > T − w, v_k finite}
+        score = (1/|K|) Σ_{k∈K} v_k,  K = {k : s_k > E − w, v_k finite},  E = T or `end`
 
     Returns (score, |K|, fell_back). When no evaluation at all lies in the window (a sparse
     schedule), the last evaluation stands in and fell_back is True. Non-finite values (an
@@ -49,7 +53,7 @@ def final_score(steps: Sequence[float], values: Sequence[float], total_steps: fl
     v = np.asarray(values, dtype=float)
     if s.size == 0:
         return float("nan"), 0, False
-    mask = final_window_mask(s, total_steps, window)
+    mask = final_window_mask(s, total_steps, window, end)
     fell_back = not mask.any()
     if fell_back:
         mask = s == s.max()

@@ -34,7 +34,8 @@ class Options:
 def run_finals(results: Results, options: Options) -> pd.DataFrame:
     """One row per run: its final-window scores (see stats.final_score) of the return, the
     CoT and both bzip2 sizes, and `used`: whether it enters the final tables (complete
-    runs; in-progress ones too with --include-incomplete)."""
+    runs; in-progress ones too with --include-incomplete). The window of a run in progress
+    ends at its last evaluation, with the width its planned length gives."""
     rows = []
     for r in results.runs:
         steps = r.evals["step"].to_numpy()
@@ -43,8 +44,9 @@ def run_finals(results: Results, options: Options) -> pd.DataFrame:
                "used": r.status == "complete" or options.include_incomplete}
         for name, column in (("final_return", "return_mean"), ("cot", "cot_mean"),
                              ("bz2", "bz2_bytes"), ("bz2_action", "bz2_action_bytes")):
-            value, n, fell_back = stats.final_score(steps, r.evals[column].to_numpy(),
-                                                    r.total_steps, options.final_window)
+            value, n, fell_back = stats.final_score(
+                steps, r.evals[column].to_numpy(), r.total_steps, options.final_window,
+                end=None if r.status == "complete" else r.last_step)
             row[name] = value
             if name == "final_return":
                 row["n_window_evals"] = n

@@ -249,6 +249,20 @@ def test_missing_path_and_bad_options(tmp_path, capsys):
     assert code == 2 and err.count("\n") == 1
 
 
+def test_out_that_could_destroy_results_is_refused(tmp_path, capsys):
+    run = write_run(tmp_path / "res" / "main" / "sac_s0", "sac", "Pendulum-v1", 0, 4000)
+    res = tmp_path / "res"
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "todo.txt").write_text("mine")
+    for out, message in ((res, "would replace the results folder itself"),
+                         (tmp_path, "would replace the results folder itself"),
+                         (res / "main", "holds no report.html"),
+                         (tmp_path / "notes", "holds no report.html")):
+        code, _, err = _report(res, "--out", str(out), capsys=capsys)
+        assert code == 2 and message in err and err.count("\n") == 1, (out, err)
+    assert (run / "eval.csv").is_file() and (tmp_path / "notes" / "todo.txt").is_file()
+
+
 def test_python_dash_m_entry_point(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "analysis.cli", str(tmp_path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)

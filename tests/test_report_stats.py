@@ -50,6 +50,13 @@ def test_half_open_window_excludes_its_left_edge():
     assert mask.tolist() == [False, True, True]
 
 
+def test_window_of_a_run_in_progress_ends_at_its_last_eval():
+    steps = np.arange(10_000, 500_001, 10_000)  # a 1M run, now at 500K
+    score, n, fell_back = stats.final_score(steps, steps / 1000.0, 1_000_000, end=500_000)
+    assert (n, fell_back) == (30, False)  # (200K, 500K]
+    assert score == pytest.approx(np.mean(np.arange(210, 501, 10)))
+
+
 def test_no_eval_in_window_uses_last_eval_and_says_so():
     score, n, fell_back = stats.final_score([300, 600, 900], [1.0, 2.0, 3.0], 1000)
     assert (score, n, fell_back) == (3.0, 1, True)
