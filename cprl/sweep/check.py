@@ -1,0 +1,181 @@
+"""`python -m cprl.sweep.check RESULTS/NAME`: is every trial of a sweep finished and complete?
+
+It re-expands the sweep from the folder's own copy of its file (`sweep.yaml`) and checks, for
+every trial and every seed's run folder:
+
+- trial.json says finished (a search trial that ASHA stopped early may say stopped);
+- the train checkpoint exists;
+- config.json is readable and names the trial's algo, env, seed and steps;
+- eval.csv has the SPEC header and exactly one row per evaluation step
+  (eval_every, 2 eval_every, ..., steps): nothing lost, nothing written twice;
+- train.csv has the SPEC header, strictly increasing steps, and ends at `steps`
+  (when training updates started at all);
+- trajectories.npz loads and holds the last evaluation's reset seeds.
+
+Exit status 0 when all is well, 1 when anything is missing (each problem on its own line),
+2 when the folder is not a sweep folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS
+
+
+def expected_eval_steps(steps: int, every: int) -> list[int]:
+    out = list(range(every, steps + 1, every))
+    if not out or out[-1] != steps:
+        out.append(steps)
+    return out
+
+
+def _csv_steps(path: Path, columns: tuple[str, ...], problems: list[str]) -> list[int] | None:
+    if not path.exists():
+        problems.append(f"{path}: missing")
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != columns:
+        problems.append(f"{path}: header is {rows[0] if rows else 'missing'}, not "
+                        f"{','.join(columns)}")
+        return None
+    steps = []
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(columns):
+            problems.append(f"{path}: line {i} has {len(row)} cells, not {len(columns)}")
+            return None
+        try:
+            steps.append(int(row[0]))
+        except ValueError:
+            problems.append(f"{path}: line {i} has step {row[0]!r}")
+            return None
+    if any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
+        problems.append(f"{path}: steps are not strictly increasing (a row lost or written "
+                        f"twice): {steps}")
+    return steps
+
+
+def check_run(run_dir: Path, algo: str, env: str, seed: int, steps: int,
+              final_step: int | None = None) -> list[str]:
+    """Problems of one run folder; final_step: the last step (steps unless stopped early)."""
+    problems: list[str] = []
+    final = steps if final_step is None else final_step
+    if not run_dir.is_dir():
+        return [f"{run_dir}: missing run folder"]
+    try:
+        config = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError) as err:
+        return [f"{run_dir / 'config.json'}: unreadable ({err})"]
+    for key, value in (("algo", algo), ("env", env), ("seed", seed), ("steps", steps)):
+        if config.get(key) != value:
+            problems.append(f"{run_dir / 'config.json'}: {key} is {config.get(key)!r}, "
+                            f"expected {value!r}")
+    every = int(config.get("eval_every", 0)) or steps
+    evals = _csv_steps(run_dir / "eval.csv", EVAL_COLUMNS, problems)
+    if evals is not None:
+        want = [s for s in expected_eval_steps(steps, every) if s <= final]
+        if evals != want:
+            missing = sorted(set(want) - set(evals))
+            extra = sorted(set(evals) - set(want))
+            problems.append(f"{run_dir / 'eval.csv'}: eval steps {evals}, expected {want}"
+                            + (f" (missing {missing})" if missing else "")
+                            + (f" (unexpected {extra})" if extra else ""))
+    trains = _csv_steps(run_dir / "train.csv", TRAIN_COLUMNS, problems)
+    learning_starts = int(config.get("learning_starts", 0))
+    if trains is not None and final > learning_starts and final == steps:
+        if not trains or trains[-1] != steps:
+            problems.append(f"{run_dir / 'train.csv'}: last step "
+                            f"{trains[-1] if trains else None}, expected {steps}")
+    npz = run_dir / "trajectories.npz"
+    try:
+        import numpy as np
+
+        with np.load(npz) as data:
+            if "seeds" not in data.files:
+                problems.append(f"{npz}: no 'seeds' array")
+    except (OSError, ValueError) as err:
+        problems.append(f"{npz}: unreadable ({err})")
+    return problems
+
+
+def check_sweep(sweep_dir: Path) -> tuple[list[str], int, int]:
+    """(problems, trials checked, runs checked)."""
+    from cprl.sweep import spec
+    from cprl.sweep.progress import scan
+    from cprl.sweep.trainable import read_record
+
+    source = sweep_dir / "sweep.yaml"
+    if not source.exists():
+        raise FileNotFoundError(f"{sweep_dir}: no sweep.yaml; is this a cprl-sweep results "
+                                f"folder (<storage>/<name>)?")
+    data = spec.parse_yaml(source.read_text())
+    data["storage"] = str(sweep_dir.resolve().parent)
+    if data.get("name") != sweep_dir.name:
+        raise FileNotFoundError(f"{sweep_dir}: sweep.yaml names sweep {data.get('name')!r}")
+    sweep = spec.validate(data)
+    problems: list[str] = []
+    n_runs = 0
+    if sweep.search is None:
+        trials = sweep.trials()
+        for trial in trials:
+            trial_dir = trial.trial_dir(sweep.sweep_dir)
+            record = read_record(trial_dir)
+            if record is None:
+                problems.append(f"{trial.name}: no trial.json (never started)")
+            elif record.get("status") != "finished":
+                problems.append(f"{trial.name}: status {record.get('status')!r}, not finished")
+            if not (trial_dir / "checkpoint" / "state.pt").exists():
+                problems.append(f"{trial_dir / 'checkpoint' / 'state.pt'}: missing")
+            for run_dir, seed in zip(trial.run_dirs(sweep.sweep_dir), trial.seeds, strict=True):
+                problems += check_run(run_dir, trial.algo, trial.env, seed, sweep.steps)
+                n_runs += 1
+        return problems, len(trials), n_runs
+    found = scan(sweep.sweep_dir)
+    s = sweep.search
+    if len(found) != s.num_samples:
+        problems.append(f"{sweep.name}: {len(found)} search trials, expected {s.num_samples}")
+    for trial_dir in found:
+        record = read_record(trial_dir) or {}
+        status = record.get("status")
+        if status not in ("finished", "stopped"):
+            problems.append(f"{trial_dir.name}: status {status!r}, not finished")
+        final = sweep.steps if status == "finished" else record.get("last_step")
+        for run, seed in zip(record.get("run_dirs", []), record.get("seeds", []), strict=False):
+            problems += check_run(sweep.sweep_dir / run, sweep.algos[0], sweep.envs[0], seed,
+                                  sweep.steps, final)
+            n_runs += 1
+    return problems, len(found), n_runs
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m cprl.sweep.check",
+                                description="Check that every trial of a sweep finished and "
+                                            "wrote its files.")
+    p.add_argument("sweep_dir", nargs="+", help="results folder of a sweep: <storage>/<name>")
+    args = p.parse_args(argv)
+    status = 0
+    for folder in args.sweep_dir:
+        try:
+            problems, n_trials, n_runs = check_sweep(Path(folder))
+        except Exception as err:  # noqa: BLE001 - a bad folder is one line, exit 2
+            print(f"check: error: {' '.join(str(err).split())}", file=sys.stderr)
+            status = max(status, 2)
+            continue
+        for problem in problems:
+            print(f"check: {problem}", file=sys.stderr)
+        if problems:
+            print(f"check: {folder}: {len(problems)} problem(s) in {n_trials} trials",
+                  file=sys.stderr)
+            status = max(status, 1)
+        else:
+            print(f"check: {folder}: OK, {n_trials} trials and {n_runs} runs complete")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
