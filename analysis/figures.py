@@ -552,8 +552,9 @@ def fig_d8(results: Results, folder: Path) -> FigureSet:
                                 xycoords=("axes fraction", "data"), ha="right",
                                 va="bottom", fontsize=8)
             if column in ("alpha", "beta") and drawn:
-                positive = part[column].dropna()
-                if not positive.empty and (positive > 0).all():
+                values = part[column].dropna()
+                # log axis when the multiplier spans more than a decade (it starts at 1e-6)
+                if (values > 0).all() and values.max() > 10 * values.min():
                     ax.set_yscale("log")
             if not drawn:
                 ax.text(0.5, 0.5, f"no {column} logged", transform=ax.transAxes,

@@ -2,8 +2,8 @@
 
 The page ends with a small inline script that, once the page has loaded, marks the root
 element with `data-images-status="all-decoded"` when every <img> is complete, has a natural
-size, decodes and has an opaque last pixel row (else "broken"), plus the counts; the browser
-test reads those marks.
+size and draws an opaque last pixel row (else "broken"), plus the counts; the browser test
+reads those marks.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ code { background: #f5f5f5; padding: 0 .2em; }
 
 SCRIPT = """
 // Marks the root element once every figure has been checked: data-images-status is
-// 'all-decoded' when each image is complete, has a natural size, decodes, and its last
-// pixel row is opaque. The figures are opaque PNGs, so a transparent last row means the
+// 'all-decoded' when each image is complete, has a natural size, and its last pixel row
+// draws opaque. The figures are opaque PNGs, so a transparent last row means the
 // data ended early (a truncated PNG still reports its size from its header alone).
 function lastRowOpaque(im) {
   try {
@@ -53,20 +53,18 @@ function lastRowOpaque(im) {
   } catch (e) { return false; }
 }
 window.addEventListener('load', function () {
+  // synchronous on purpose: drawImage decodes on the spot, so the marks are set before
+  // the load event returns (headless --dump-dom reads them right after)
   var imgs = Array.prototype.slice.call(document.images);
+  var n = imgs.filter(function (im) {
+    return im.complete && im.naturalWidth > 0 && im.naturalHeight > 0 && lastRowOpaque(im);
+  }).length;
   var root = document.documentElement;
   root.setAttribute('data-images-total', String(imgs.length));
-  Promise.all(imgs.map(function (im) {
-    return im.decode().then(function () {
-      return im.complete && im.naturalWidth > 0 && im.naturalHeight > 0 && lastRowOpaque(im);
-    }, function () { return false; });
-  })).then(function (ok) {
-    var n = ok.filter(Boolean).length;
-    root.setAttribute('data-images-decoded', String(n));
-    root.setAttribute('data-images-status', n === imgs.length ? 'all-decoded' : 'broken');
-    var mark = document.getElementById('image-status');
-    if (mark) { mark.textContent = n + ' of ' + imgs.length + ' figures decoded'; }
-  });
+  root.setAttribute('data-images-decoded', String(n));
+  root.setAttribute('data-images-status', n === imgs.length ? 'all-decoded' : 'broken');
+  var mark = document.getElementById('image-status');
+  if (mark) { mark.textContent = n + ' of ' + imgs.length + ' figures decoded'; }
 });
 """
 

@@ -158,7 +158,7 @@ def read_csv(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> C
         raw = path.read_bytes()
     except OSError as err:
         raise LoadError(f"{path.name}: cannot read ({err.strerror or err})") from err
-    text = raw.decode("utf-8", errors="replace")
+    text = raw.decode("utf-8", errors="replace").removeprefix("\ufeff")
     if not text.strip():
         raise LoadError(f"{path.name} is empty")
     pieces = text.split("\n")
@@ -274,7 +274,7 @@ def _status(evals: pd.DataFrame, config: dict[str, Any]) -> tuple[str, float, li
     if not isinstance(every, (int, float)) or isinstance(every, bool) or every <= 0:
         diffs = np.diff(evals["step"].to_numpy())
         every = float(np.median(diffs)) if len(diffs) else 0.0
-    if last > float(steps) - float(every):
+    if last > float(steps) - float(every) or last >= float(steps):
         return "complete", float(steps), []
     return "in progress", float(steps), [f"in progress: last eval at step {last:g} of "
                                          f"{float(steps):g}"]
