@@ -14,6 +14,9 @@ the write position.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -152,34 +155,41 @@ class ReplayBuffer:
         valid = back.view(1, 1, window) < length.unsqueeze(-1)  # [K, B, W]
         return actions.masked_fill_(~valid.unsqueeze(-1), 0.0), length
 
-    # ----- checkpoints: only the filled part is saved -----
-    def state_dict(self) -> dict:
-        n = min(self.total + 1, self.capacity)
-        live = torch.arange(max(0, self.final_count - self.final_obs.shape[0]), self.final_count)
-        size = self.final_obs.shape[0]
-        return {
-            "head": self.head, "total": self.total, "final_count": self.final_count,
-            "final_size": size,
-            "obs": self.obs[:, :n].clone(), "action": self.action[:, :n].clone(),
-            "reward": self.reward[:, :n].clone(), "terminated": self.terminated[:, :n].clone(),
-            "ended": self.ended[:, :n].clone(), "final_ref": self.final_ref[:, :n].clone(),
-            "step_in_episode": self.step_in_episode[:, :n].clone(),
-            "final_obs": self.final_obs[live % size].clone(),
-            "final_step": self.final_step[live % size].clone(),
-        }
+    # ----- checkpoints: only the filled part, written without an in-memory copy -----
+    ARRAYS = ("obs", "action", "reward", "terminated", "ended", "final_ref", "step_in_episode")
 
-    def load_state_dict(self, state: dict) -> None:
-        n = state["obs"].shape[1]
-        for name in ("obs", "action", "reward", "terminated", "ended", "final_ref",
-                     "step_in_episode"):
-            getattr(self, name)[:, :n] = state[name]
-        self.head, self.total = state["head"], state["total"]
-        self.final_count, size = state["final_count"], state["final_size"]
+    def save(self, folder: Path) -> None:
+        """Write the filled slots as .npy files (np.save streams views; nothing is cloned, so
+        a checkpoint of a 1M Humanoid buffer costs no extra RAM)."""
+        folder.mkdir(parents=True, exist_ok=True)
+        n = min(self.total + 1, self.capacity)
+        for name in self.ARRAYS:
+            np.save(folder / f"{name}.npy", getattr(self, name)[:, :n].numpy())
+        size = self.final_obs.shape[0]
+        live = torch.arange(max(0, self.final_count - size), self.final_count) % size
+        np.save(folder / "final_obs.npy", self.final_obs[live].numpy())
+        np.save(folder / "final_step.npy", self.final_step[live].numpy())
+        meta = {"head": self.head, "total": self.total, "final_count": self.final_count,
+                "final_size": size, "filled": n}
+        (folder / "meta.json").write_text(json.dumps(meta))
+
+    def load(self, folder: Path) -> None:
+        meta = json.loads((folder / "meta.json").read_text())
+        n = meta["filled"]
+        for name in self.ARRAYS:
+            stored = np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False)
+            target = getattr(self, name)
+            for lo in range(0, n, 1 << 16):  # in chunks, so loading needs no second copy
+                chunk = slice(lo, min(lo + (1 << 16), n))
+                target[:, chunk] = torch.from_numpy(np.array(stored[:, chunk]))
+        self.head, self.total = meta["head"], meta["total"]
+        self.final_count, size = meta["final_count"], meta["final_size"]
         self.final_obs = torch.empty(size, self.obs_dim, dtype=torch.float32)
         self.final_step = torch.full((size,), -1, dtype=torch.int64)
-        live = torch.arange(self.final_count - state["final_obs"].shape[0], self.final_count)
-        self.final_obs[live % size] = state["final_obs"]
-        self.final_step[live % size] = state["final_step"]
+        final_obs = torch.from_numpy(np.load(folder / "final_obs.npy", allow_pickle=False))
+        live = torch.arange(self.final_count - final_obs.shape[0], self.final_count) % size
+        self.final_obs[live] = final_obs
+        self.final_step[live] = torch.from_numpy(np.load(folder / "final_step.npy"))
 
     def nbytes(self) -> int:
         tensors = (self.obs, self.action, self.reward, self.terminated, self.ended,

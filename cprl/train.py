@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -230,6 +231,7 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     if len(run_dirs) != len(seeds):
         raise ValueError(f"{len(seeds)} seeds need {len(seeds)} run folders, got {len(run_dirs)}")
     checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else run_dirs[0] / "checkpoint"
+    recover_checkpoint(checkpoint_dir)
     checkpoint_path = checkpoint_dir / CHECKPOINT_FILE
     seed_cfgs = [seed_config(cfg, s) for s in seeds]
     for d, c in zip(run_dirs, seed_cfgs, strict=True):
@@ -259,7 +261,7 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
             return TrainResult(state["step"], True, True, [])
         step = state["step"]
         agent.load_checkpoint_state(state["agent"])
-        buffer.load_state_dict(state["buffer"])
+        buffer.load(checkpoint_dir / "buffer")
         streams.load_state_dict(state["streams"])
         for rng, rng_state in zip(warmup_rngs, state["warmup_rngs"], strict=True):
             rng.bit_generator.state = rng_state
@@ -274,13 +276,10 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
             log.start()
 
     def save_checkpoint(finished: bool) -> None:
-        checkpoint_dir.mkdir(parents=True, exist_ok=True)
         state = {"step": step, "finished": finished, "agent": agent.checkpoint_state(),
-                 "buffer": buffer.state_dict(), "streams": streams.state_dict(),
+                 "streams": streams.state_dict(),
                  "warmup_rngs": [r.bit_generator.state for r in warmup_rngs]}
-        tmp = checkpoint_path.with_name(CHECKPOINT_FILE + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, checkpoint_path)
+        write_checkpoint(checkpoint_dir, state, buffer)
 
     obs, step_in_episode = [], np.zeros(len(seeds), dtype=np.int64)
     for env, seed in zip(envs, seeds, strict=True):
@@ -371,6 +370,34 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         for env in envs + eval_envs:
             env.close()
     return TrainResult(step, step >= cfg.steps, False, last_eval)
+
+
+def write_checkpoint(folder: Path, state: dict, buffer: ReplayBuffer) -> None:
+    """Write folder.tmp completely, then swap it in; a kill at any point leaves either the old
+    or the new checkpoint whole (see `recover_checkpoint`)."""
+    tmp, old = folder.with_name(folder.name + ".tmp"), folder.with_name(folder.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    buffer.save(tmp / "buffer")
+    torch.save(state, tmp / CHECKPOINT_FILE)  # written last: its presence marks tmp complete
+    if folder.exists():
+        os.replace(folder, old)
+    os.replace(tmp, folder)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def recover_checkpoint(folder: Path) -> None:
+    """Finish or undo a checkpoint swap that a kill interrupted."""
+    tmp, old = folder.with_name(folder.name + ".tmp"), folder.with_name(folder.name + ".old")
+    if not (folder / CHECKPOINT_FILE).exists():
+        if (tmp / CHECKPOINT_FILE).exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            os.replace(tmp, folder)
+        elif (old / CHECKPOINT_FILE).exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            os.replace(old, folder)
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def _check_finite(sums, step, seeds, run_dirs) -> None:

@@ -1,6 +1,7 @@
 """Replay buffer: observations stored once, truncations bootstrap, ring wrap-around."""
 
 import numpy as np
+import pytest
 import torch
 
 from cprl.buffer import ReplayBuffer
@@ -80,11 +81,13 @@ def test_observations_stored_once():
     assert per_transition < 1.1 * obs_dim * 4 + 17 * 4 + 64  # one float32 copy of s, not two
 
 
-def test_checkpoint_round_trip_preserves_samples():
+@pytest.mark.parametrize("episodes", [[(3, "term")], [(5, "term"), (7, "trunc"), (9, None)]])
+def test_checkpoint_round_trip_preserves_samples(tmp_path, episodes):
     buffer = ReplayBuffer(2, 16, 2, 1, CPU)
-    fill(buffer, [(5, "term"), (7, "trunc"), (9, None)], k=2)
+    fill(buffer, episodes, k=2)
+    buffer.save(tmp_path / "buf")
     restored = ReplayBuffer(2, 16, 2, 1, CPU)
-    restored.load_state_dict(buffer.state_dict())
+    restored.load(tmp_path / "buf")
     a = buffer.sample(32, SeedStreams([0, 1], CPU))
     b = restored.sample(32, SeedStreams([0, 1], CPU))
     for name in ("obs_pair", "action", "reward", "terminated"):

@@ -24,7 +24,7 @@ from cprl.metrics import bzip2_sizes, cost_of_transport
 from cprl.train import DivergenceError, train
 
 TINY = {"learning_starts": 100, "batch_size": 32, "eval_every": 100, "eval_episodes": 2,
-        "log_every": 50, "checkpoint_every": 100, "hidden_size": 32}
+        "log_every": 50, "checkpoint_every": 100, "hidden_size": 32, "threads": 1}
 
 
 def read_csv(path):
