@@ -412,13 +412,105 @@ def _group_key(item) -> tuple:
     return (sweep_sort_key(sweep), algo_sort_key(algo), task_sort_key(env))
 
 
+def _axis_label(key: str) -> str:
+    return {"I_m": "I_m (NCE bound constraint, nats)",
+            "I_n": "I_n (KL bound constraint, nats)"}.get(key, key)
+
+
+def _d7_axes(keys: list[str]) -> tuple[str | None, str | None]:
+    """(x key, y key) of the D7 map: I_m across and I_n up when both vary; the first two
+    keys otherwise; (key, None) for one key; (None, None) for more than two keys."""
+    if len(keys) == 2 and set(keys) == {"I_m", "I_n"}:
+        return "I_m", "I_n"
+    if len(keys) == 2:
+        return keys[0], keys[1]
+    if len(keys) == 1:
+        return keys[0], None
+    return None, None
+
+
+def d7_matrix(points, xkey: str | None, ykey: str | None):
+    """The D7 heat map's data: (x values, y values, mean, n), mean[i, j] and n[i, j] for
+    y value i and x value j. `points` are (grid label, grid values, mean, n) per grid point.
+    With more than two varying keys (xkey None) the x values are the full grid labels."""
+    if xkey is None:
+        xs, ys = [g for g, _, _, _ in points], [None]
+        where = {g: (0, j) for j, g in enumerate(xs)}
+    else:
+        xs = _axis_values(v[xkey] for _, v, _, _ in points)
+        ys = [None] if ykey is None else _axis_values(v[ykey] for _, v, _, _ in points)
+        xi = {format_value(v): j for j, v in enumerate(xs)}
+        yi = {format_value(v): i for i, v in enumerate(ys)}
+        where = {g: (yi[format_value(v[ykey])] if ykey else 0, xi[format_value(v[xkey])])
+                 for g, v, _, _ in points}
+    mean = np.full((len(ys), len(xs)), np.nan)
+    count = np.zeros(mean.shape, dtype=int)
+    for grid, _, m, n in points:
+        if n:
+            mean[where[grid]], count[where[grid]] = m, n
+    return xs, ys, mean, count
+
+
+def _d7_heat_map(fig: Figure, ax, points, xkey, ykey) -> None:
+    xs, ys, mean, count = d7_matrix(points, xkey, ykey)
+    with mpl.rc_context(MPL_RC):
+        image = ax.imshow(np.ma.masked_invalid(mean), cmap="viridis", aspect="auto",
+                          origin="lower")
+        fig.colorbar(image, ax=ax).set_label("Final return (mean over seeds)")
+    ax.set_facecolor("#dddddd")
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            text = (f"{fmt(mean[i, j], decimals_for(mean[i, j]))}\n(n={count[i, j]})"
+                    if count[i, j] else "no runs")
+            # dark text on the light (upper) half of viridis, light text on the dark half
+            light = count[i, j] and image.norm(mean[i, j]) < 0.55
+            ax.text(j, i, text, ha="center", va="center", fontsize=8,
+                    color="white" if light else "black")
+    if xkey is None:
+        ax.set_xticks(range(len(xs)), xs, rotation=30, ha="right")
+        ax.set_xlabel("grid point")
+    else:
+        ax.set_xticks(range(len(xs)), [format_value(v) for v in xs])
+        ax.set_xlabel(_axis_label(xkey))
+    if ykey is None:
+        ax.set_yticks([])
+    else:
+        ax.set_yticks(range(len(ys)), [format_value(v) for v in ys])
+        ax.set_ylabel(_axis_label(ykey))
+    ax.grid(False)
+    ax.set_title("Final return over the grid")
+
+
+def _d7_scatter(fig: Figure, ax, points, xkey, ykey) -> None:
+    """A sparse grid (a search sweep): one marker per grid point, coloured by its final
+    return; points without a finished run are hollow."""
+    done = [(v[xkey], v[ykey], m) for _, v, m, n in points if n]
+    todo = [(v[xkey], v[ykey]) for _, v, _, n in points if not n]
+    with mpl.rc_context(MPL_RC):
+        if done:
+            x, y, m = (np.asarray(c, dtype=float) for c in zip(*done, strict=True))
+            sc = ax.scatter(x, y, c=m, cmap="viridis", s=60, edgecolor="black", lw=0.5)
+            fig.colorbar(sc, ax=ax).set_label("Final return (mean over seeds)")
+        if todo:
+            x, y = (np.asarray(c, dtype=float) for c in zip(*todo, strict=True))
+            ax.scatter(x, y, facecolor="none", edgecolor="grey", s=60,
+                       label="no finished run")
+            ax.legend(fontsize=8)
+    ax.set_xlabel(_axis_label(xkey))
+    ax.set_ylabel(_axis_label(ykey))
+    ax.set_title("Final return per sampled point")
+
+
 def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
     """Fig. D7: sensitivity to the grid (I_m, I_n or any swept key), per (sweep, algo, task)
     with two or more grid points: a learning curve per grid point, and a heat map of the
-    final return (mean over seeds, with n) over the grid."""
+    final return (mean over the used seeds, with n) over the grid. A sparse two-key grid (a
+    search sweep: fewer than half the cells of the full product filled) is drawn as a
+    scatter plot instead."""
     out = FigureSet()
     evals = results.evals
     used = finals[finals["used"]]
+    runs = {r.run_id: r for r in results.runs}
     for (sweep, algo, env), keys in sorted(results.grid_keys.items(), key=_group_key):
         if not keys:
             continue
@@ -429,7 +521,7 @@ def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
             continue
         fig = Figure(figsize=(12.5, 4.4), layout="constrained")
         with mpl.rc_context(MPL_RC):
-            ax_curve, ax_heat = fig.subplots(1, 2, width_ratios=(1.25, 1))
+            ax_curve, ax_map = fig.subplots(1, 2, width_ratios=(1.25, 1))
         cmap = matplotlib.colormaps["viridis"]
         for k, grid in enumerate(grids):
             style = {"color": cmap(k / max(1, len(grids) - 1) * 0.9),
@@ -438,59 +530,31 @@ def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
         ax_curve.set_xlabel(STEP_LABEL)
         ax_curve.set_ylabel(RETURN_LABEL)
         ax_curve.set_title("Learning curves per grid point (± SE)")
-        ax_curve.legend(fontsize=7, ncols=1 + len(grids) // 8)
+        if len(grids) <= 12:  # below the panel, so that it never hides a curve
+            ax_curve.legend(fontsize=7, ncols=2 if len(grids) > 3 else 1, loc="upper center",
+                            bbox_to_anchor=(0.5, -0.16), frameon=False)
         _sci_steps(ax_curve)
-        runs = {r.run_id: r for r in results.runs}
         cell_runs = used[(used["sweep"] == sweep) & (used["algo"] == algo)
                          & (used["env"] == env)]
-        if len(keys) == 2 and "I_m" in keys and "I_n" in keys:
-            xkey, ykey = "I_m", "I_n"
-        elif len(keys) >= 2:
-            xkey, ykey = keys[0], keys[1]
+        # every grid point, finished or not, from the first run of each
+        points = []
+        for grid in grids:
+            rid = part.loc[part["grid"] == grid, "run_id"].iloc[0]
+            m, _, n = stats.mean_se(cell_runs.loc[cell_runs["grid"] == grid,
+                                                  "final_return"].to_numpy(float))
+            points.append((grid, runs[rid].grid_values, m, n))
+        xkey, ykey = _d7_axes(keys)
+        sparse = False
+        if xkey is not None and ykey is not None:
+            n_x = len({format_value(v[xkey]) for _, v, _, _ in points})
+            n_y = len({format_value(v[ykey]) for _, v, _, _ in points})
+            numeric = all(isinstance(v[k], (int, float)) and not isinstance(v[k], bool)
+                          for _, v, _, _ in points for k in (xkey, ykey))
+            sparse = numeric and len(points) < 0.5 * n_x * n_y
+        if sparse:
+            _d7_scatter(fig, ax_map, points, xkey, ykey)
         else:
-            xkey, ykey = keys[0], None
-        values = {rid: runs[rid].grid_values for rid in cell_runs["run_id"]}
-        xs = _axis_values(runs[rid].grid_values[xkey] for rid in part["run_id"].unique())
-        ys = ([None] if ykey is None else
-              _axis_values(runs[rid].grid_values[ykey] for rid in part["run_id"].unique()))
-        if len(keys) > 2:  # more than two keys vary: one row per full grid label
-            xs, ys, xkey, ykey = grids, [None], "grid point", None
-        mean = np.full((len(ys), len(xs)), np.nan)
-        count = np.zeros_like(mean, dtype=int)
-        for i, yv in enumerate(ys):
-            for j, xv in enumerate(xs):
-                if xkey == "grid point":
-                    ids = cell_runs.loc[cell_runs["grid"] == xv, "run_id"]
-                else:
-                    ids = [rid for rid, gv in values.items()
-                           if format_value(gv[xkey]) == format_value(xv)
-                           and (ykey is None or format_value(gv[ykey]) == format_value(yv))]
-                x = cell_runs.set_index("run_id").loc[list(ids), "final_return"]
-                m, _, n = stats.mean_se(x.to_numpy(float))
-                mean[i, j], count[i, j] = m, n
-        masked = np.ma.masked_invalid(mean)
-        with mpl.rc_context(MPL_RC):
-            image = ax_heat.imshow(masked, cmap="viridis", aspect="auto", origin="lower")
-            cbar = fig.colorbar(image, ax=ax_heat)
-            cbar.set_label("Final return (mean over seeds)")
-        ax_heat.set_facecolor("#dddddd")
-        for i in range(len(ys)):
-            for j in range(len(xs)):
-                text = (f"{fmt(mean[i, j], decimals_for(mean[i, j]))}\n(n={count[i, j]})"
-                        if count[i, j] else "no runs")
-                ax_heat.text(j, i, text, ha="center", va="center", fontsize=8,
-                             color="white" if count[i, j] else "black")
-        ax_heat.set_xticks(range(len(xs)), [format_value(v) for v in xs],
-                           rotation=30 if xkey == "grid point" else 0, ha="right"
-                           if xkey == "grid point" else "center")
-        ax_heat.set_xlabel(xkey if xkey != "I_m" else "I_m (NCE bound constraint, nats)")
-        if ykey is None:
-            ax_heat.set_yticks([])
-        else:
-            ax_heat.set_yticks(range(len(ys)), [format_value(v) for v in ys])
-            ax_heat.set_ylabel(ykey if ykey != "I_n" else "I_n (KL bound constraint, nats)")
-        ax_heat.grid(False)
-        ax_heat.set_title("Final return over the grid")
+            _d7_heat_map(fig, ax_map, points, xkey, ykey)
         fig.suptitle(f"Sensitivity of {method_label(algo, '')} on {env}, sweep "
                      f"{sweep_label(sweep)}")
         out.figures.append(_save(
