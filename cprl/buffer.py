@@ -25,6 +25,8 @@ from cprl.rng import SeedStreams
 
 
 class ReplayBuffer:
+    ARRAYS = ("obs", "action", "reward", "terminated", "ended", "final_ref", "step_in_episode")
+
     def __init__(self, n_seeds: int, capacity: int, obs_dim: int, act_dim: int,
                  device: torch.device):
         if capacity < 2:
@@ -45,6 +47,7 @@ class ReplayBuffer:
         self.final_count = 0
         self.head = 0  # next slot to write
         self.total = 0  # transitions ever added (per seed)
+        self._np = {name: getattr(self, name).numpy() for name in self.ARRAYS}
 
     # ----- writing -----
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
@@ -52,19 +55,20 @@ class ReplayBuffer:
             step_in_episode: np.ndarray) -> None:
         """One env step for every seed: arrays with leading axis K."""
         p, c = self.head, self.capacity
-        self.obs[:, p] = torch.as_tensor(obs, dtype=torch.float32)
-        self.action[:, p] = torch.as_tensor(action, dtype=torch.float32)
-        self.reward[:, p] = torch.as_tensor(reward, dtype=torch.float32)
-        self.terminated[:, p] = torch.as_tensor(terminated, dtype=torch.float32)
-        self.step_in_episode[:, p] = torch.as_tensor(step_in_episode, dtype=torch.int32)
+        view = self._np  # numpy views of the tensors: small writes cost far less this way
+        view["obs"][:, p] = obs
+        view["action"][:, p] = action
+        view["reward"][:, p] = reward
+        view["terminated"][:, p] = terminated
+        view["step_in_episode"][:, p] = step_in_episode
         ended = np.logical_or(terminated, truncated)
-        self.ended[:, p] = torch.as_tensor(ended)
+        view["ended"][:, p] = ended
         nxt = (p + 1) % c
         for k in range(self.k):
             if ended[k]:
-                self.final_ref[k, p] = self._store_final(next_obs[k])
+                view["final_ref"][k, p] = self._store_final(next_obs[k])
             else:  # written now so this transition is sampleable at once; the next add
-                self.obs[k, nxt] = torch.as_tensor(next_obs[k], dtype=torch.float32)
+                view["obs"][k, nxt] = next_obs[k]  # writes the same value again as its s
         self.head = nxt
         self.total += 1
 
@@ -156,7 +160,6 @@ class ReplayBuffer:
         return actions.masked_fill_(~valid.unsqueeze(-1), 0.0), length
 
     # ----- checkpoints: only the filled part, written without an in-memory copy -----
-    ARRAYS = ("obs", "action", "reward", "terminated", "ended", "final_ref", "step_in_episode")
 
     def save(self, folder: Path) -> None:
         """Write the filled slots as .npy files (np.save streams views; nothing is cloned, so
