@@ -1,0 +1,43 @@
+"""CI: check what `cprl-report` wrote for the micro-sweep (every algo, InvertedPendulum-v5)."""
+
+import csv
+import re
+import sys
+from pathlib import Path
+
+ALGOS = ("sac", "cprl", "rpc", "vib", "lzsac", "non_infonce", "non_cp")
+
+
+def main(report: Path) -> int:
+    problems = []
+    html = (report / "report.html").read_text()
+    if re.search(r"""(src|href)=["']https?://""", html):
+        problems.append("report.html refers to an external URL")
+    if html.count("<table") < 2:
+        problems.append("report.html has fewer than two tables")
+    for kind in ("md", "csv", "tex"):
+        if not (report / "tables" / f"table_d2_return.{kind}").exists():
+            problems.append(f"missing tables/table_d2_return.{kind}")
+    with open(report / "tables" / "table_d2_return.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for algo in ALGOS:
+        cells = [r for r in rows if r["algo"] == algo]
+        if not cells:
+            problems.append(f"Table D2 has no cell for {algo}")
+        elif any(r["n"] != "2" for r in cells):
+            problems.append(f"Table D2 cell of {algo} does not have both seeds")
+    figures = sorted(p.name for p in (report / "figures").glob("*.png"))
+    for stem in ("fig_d2_", "fig_d5_", "fig_d6_", "fig_d8_"):
+        if not any(name.startswith(stem) for name in figures):
+            problems.append(f"no {stem}*.png figure")
+    for png in (report / "figures").glob("*.png"):
+        if not png.with_suffix(".pdf").exists():
+            problems.append(f"{png.name} has no PDF twin")
+    for line in problems:
+        print(f"check_report: {line}", file=sys.stderr)
+    print(f"check_report: {len(figures)} figures, {'FAILED' if problems else 'ok'}")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(Path(sys.argv[1])))
