@@ -279,7 +279,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         state = {"step": step, "finished": finished, "agent": agent.checkpoint_state(),
                  "streams": streams.state_dict(),
                  "warmup_rngs": [r.bit_generator.state for r in warmup_rngs]}
-        write_checkpoint(checkpoint_dir, state, buffer)
+        # A finished run never loads its buffer again: leave it out and spare the disk.
+        write_checkpoint(checkpoint_dir, state, None if finished else buffer)
 
     obs, step_in_episode = [], np.zeros(len(seeds), dtype=np.int64)
     for env, seed in zip(envs, seeds, strict=True):
@@ -346,6 +347,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                 meter.update(step, meter.sps)
 
             if step % cfg.eval_every == 0 or step == cfg.steps:
+                if sums:  # never evaluate a diverged policy
+                    _check_finite(sums, step, seeds, run_dirs)
                 rows, trajectories = evaluate(agent, eval_envs, scale, cfg, step, device)
                 for log, row in zip(eval_logs, rows, strict=True):
                     log.write(row)
@@ -372,13 +375,14 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     return TrainResult(step, step >= cfg.steps, False, last_eval)
 
 
-def write_checkpoint(folder: Path, state: dict, buffer: ReplayBuffer) -> None:
+def write_checkpoint(folder: Path, state: dict, buffer: ReplayBuffer | None) -> None:
     """Write folder.tmp completely, then swap it in; a kill at any point leaves either the old
     or the new checkpoint whole (see `recover_checkpoint`)."""
     tmp, old = folder.with_name(folder.name + ".tmp"), folder.with_name(folder.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    buffer.save(tmp / "buffer")
+    if buffer is not None:
+        buffer.save(tmp / "buffer")
     torch.save(state, tmp / CHECKPOINT_FILE)  # written last: its presence marks tmp complete
     if folder.exists():
         os.replace(folder, old)
@@ -411,9 +415,9 @@ def _check_finite(sums, step, seeds, run_dirs) -> None:
 
 
 def _write_train_rows(logs, sums, n_updates, step, sps, seeds) -> None:
+    _check_finite(sums, step, seeds, [log.path.parent for log in logs])  # before writing
     means = {name: (value / n_updates).cpu().tolist() for name, value in sums.items()}
     for i, log in enumerate(logs):
         row = {name: means[name][i] for name in means}
         row.update(step=step, sps=sps)
         log.write(row)
-    _check_finite(sums, step, seeds, [log.path.parent for log in logs])

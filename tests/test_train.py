@@ -145,6 +145,7 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
     assert [int(r["step"]) for r in read_csv(out / "train.csv")] == list(range(150, 1201, 50))
     again = subprocess.run(args, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "already finished" in again.stdout
+    assert not (out / "checkpoint" / "buffer").exists()  # a finished run keeps no buffer
 
 
 def test_same_seed_same_first_evaluations(tmp_path):
@@ -243,7 +244,8 @@ def test_nan_stops_the_run_and_keeps_the_logs(tmp_path):
     with pytest.raises(DivergenceError, match="diverged at step"):
         train(cfg, out, progress=False)
     rows = read_csv(out / "train.csv")
-    assert rows and all(math.isfinite(float(r["critic_loss"])) for r in rows[:-1])
+    assert rows and all(math.isfinite(float(r["critic_loss"])) for r in rows)
+    assert int(rows[-1]["step"]) <= 200  # the NaN reward starts after step 150
     assert read_csv(out / "eval.csv")  # evaluations before the NaN are kept
     assert not (out / "checkpoint" / "state.pt").exists()
 
