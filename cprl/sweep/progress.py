@@ -214,12 +214,17 @@ class TrialStatus:
     error: str = ""
 
 
-def trial_status(name: str, trial_dir: Path, run_dirs: list[Path], total: int) -> TrialStatus:
+def trial_status(name: str, trial_dir: Path, run_dirs: list[Path], total: int,
+                 live: bool = False) -> TrialStatus:
+    """A trial's state from its folder. Not `live` (no sweep is running it): a record still
+    saying "running" belongs to a run that was stopped, so it reads "unfinished"."""
     record = read_record(trial_dir) or {}
     rows = [read_eval(d / "eval.csv") for d in run_dirs]
     steps = min((int(r[-1]["step"]) for r in rows if r), default=0) if all(rows) else 0
     if record:
         status = record.get("status", "partial")
+        if status == "running" and not live:
+            status = "unfinished"
     else:
         status = "partial" if any(d.exists() for d in run_dirs) else "pending"
     attempts = record.get("attempts", [])

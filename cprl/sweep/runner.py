@@ -217,20 +217,18 @@ def statuses(sweep: Sweep, trials: list[Trial] | None = None) -> list[progress.T
 def run(sweep: Sweep, address: str | None = None, max_concurrent: int | None = None,
         verbose: bool = False) -> int:
     """Run (or resume) a validated sweep. Returns the exit status."""
+    trials = pending = None
     if sweep.search is None:
         trials = sweep.trials()
         pending = [t for t in trials if not is_done(sweep, t)]
-        write_sweep_files(sweep)
         done = len(trials) - len(pending)
         if not pending:
+            write_sweep_files(sweep)
             log(f"all {len(trials)} trials of {sweep.name} are finished; nothing to run "
                 f"(--restart starts over)")
             return _finish(sweep, trials)
         log(f"{sweep.name}: {len(pending)} of {len(trials)} trials to run"
             + (f" ({done} finished earlier)" if done else "") + f" -> {sweep.sweep_dir}")
-    else:
-        write_sweep_files(sweep)
-        trials, pending = None, None
     startup = start_ray(address, verbose)
     import ray
 
@@ -239,7 +237,8 @@ def run(sweep: Sweep, address: str | None = None, max_concurrent: int | None = N
         where = "local Ray" if address is None else f"Ray cluster at {address}"
         log(f"{where} ready in {startup:.1f} s ({cpus:g} CPUs, {len(ray.nodes())} node(s))")
         check_resources(sweep)
-        if sweep.search is None:
+        write_sweep_files(sweep)
+        if pending is not None:
             interrupted = _fit_grid(sweep, pending, max_concurrent)
         else:
             interrupted = _fit_search(sweep, max_concurrent)
@@ -289,10 +288,11 @@ def _fit_grid(sweep: Sweep, pending: list[Trial], max_concurrent: int | None) ->
 
 
 def _interrupted(results) -> bool:
-    try:
-        return bool(getattr(results, "experiment_interrupted", False))
-    except Exception:  # noqa: BLE001
-        return False
+    """Did the experiment end with trials still unfinished (Ctrl-C: Tune's SIGINT handler ends
+    the run gracefully and leaves them pending/running in its state)?"""
+    analysis = getattr(results, "_experiment_analysis", None)
+    trials = getattr(analysis, "trials", None) or []
+    return any(getattr(t, "status", "") in ("RUNNING", "PENDING", "PAUSED") for t in trials)
 
 
 def _search_template(sweep: Sweep) -> dict[str, Any]:
@@ -414,9 +414,9 @@ def dry_run_table(sweep: Sweep) -> str:
     for i, t in enumerate(trials):
         st = progress.trial_status(t.name, t.trial_dir(sweep.sweep_dir),
                                    t.run_dirs(sweep.sweep_dir), sweep.steps)
-        state = st.status if st.status != "partial" else f"partial (step {st.steps:,})"
-        if st.status == "running":
-            state = f"unfinished (step {st.steps:,})"
+        state = st.status
+        if st.status in ("partial", "unfinished", "stopped", "error"):
+            state = f"{st.status} (step {st.steps:,})"
         lines.append(f"{i:>4}  {t.name:<{width}}  {','.join(map(str, t.seeds)):<10}  {state}")
     runs = len(sweep.seeds) * len(sweep.algos) * len(sweep.envs) * len(sweep.grid_points())
     lines.append(f"{len(trials)} trials ({len(sweep.algos)} algos x {len(sweep.envs)} envs x "

@@ -108,6 +108,24 @@ def read_eval(path: Path) -> list[dict[str, float]]:
     return rows
 
 
+def last_train_sps(run_dir: Path) -> float:
+    """The `sps` of train.csv's last complete row (nan when there is none)."""
+    try:
+        with open(run_dir / "train.csv", "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().decode(errors="replace").splitlines()
+        header = (run_dir / "train.csv").open().readline().strip().split(",")
+        col = header.index("sps")
+        for line in reversed(lines[1:] if len(lines) > 1 else []):
+            cells = line.split(",")
+            if len(cells) == len(header) and cells[col]:
+                return float(cells[col])
+    except (OSError, ValueError):
+        pass
+    return math.nan
+
+
 def _nanmean(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return sum(finite) / len(finite) if finite else math.nan
@@ -214,8 +232,10 @@ class TrialRun:
         metrics = self.metrics()
         now = time.perf_counter()
         step = metrics.get("steps", 0)
-        if self.last_step is not None and now > self.last_time:
+        if self.last_step is not None and now > self.last_time and step > self.last_step:
             metrics["sps"] = (step - self.last_step) / (now - self.last_time)
+        else:  # the first report of this attempt: the trainer's own rate
+            metrics["sps"] = _nanmean([last_train_sps(d) for d in self.run_dirs])
         self.last_time, self.last_step = now, step
         metrics.update(extra or {})
         self.reported = True
