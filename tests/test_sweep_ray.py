@@ -90,6 +90,48 @@ def kill_driver(proc: subprocess.Popen) -> None:
     proc.wait(timeout=30)
 
 
+LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
+
+
+def descendants(pid: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            children.setdefault(ppid, []).append(int(entry))
+    out, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+def listening_addresses(pids: set[int]) -> list[tuple[str, int]]:
+    """(hex local address, pid) of every TCP socket in LISTEN state owned by `pids`."""
+    inodes: dict[str, int] = {}
+    for pid in pids:
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                link = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if link.startswith("socket:["):
+                    inodes[link[8:-1]] = pid
+        except OSError:
+            continue
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            cells = line.split()
+            if cells[3] == "0A" and cells[9] in inodes:  # 0A: LISTEN
+                out.append((cells[1].split(":")[0], inodes[cells[9]]))
+    return out
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """A real two-node Ray cluster on this machine: a head and one added node, 1 CPU each."""
@@ -169,6 +211,9 @@ def test_resume_after_sigkill_of_the_driver(tmp_path):
 
         wait_for(ready, 240, "one trial finished and the other checkpointed", proc)
         assert record(slow)["status"] == "running"
+        # The driver's private local Ray listens on the loopback address only.
+        sockets = listening_addresses(descendants(proc.pid) | {proc.pid})
+        assert len(sockets) >= 3 and {addr for addr, _ in sockets} <= LOOPBACK, sockets
     finally:
         kill_driver(proc)
     partial = eval_steps(slow)
@@ -232,6 +277,12 @@ def test_two_node_cluster(tmp_path, cluster):
     cluster_ids = {node.node_id for node in cluster.list_all_nodes()}
     assert len(node_ids) == 2 and node_ids <= cluster_ids
     assert_complete(root, 2)
+
+    # Every server of both nodes (GCS, raylets, object managers, agents, workers) listens on
+    # the loopback address only.
+    sockets = listening_addresses(descendants(os.getpid()))
+    assert len(sockets) >= 4
+    assert {addr for addr, _ in sockets} <= LOOPBACK, sockets
 
     # --restart discards the results (trial folders and Ray state) and runs everything anew.
     (root / "sac_Pendulum-v1_s0" / "stale.txt").write_text("from the first run")

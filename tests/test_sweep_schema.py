@@ -226,6 +226,34 @@ def test_existing_run_with_other_settings_is_refused(tmp_path, monkeypatch, caps
     assert err.count("\n") == 1 and "config.eval_every: " in err and "--restart" in err
 
 
+def test_existing_run_keeps_its_thread_count(tmp_path):
+    """threads is bookkeeping: a resume with other resources keeps the recorded count."""
+    from cprl.config import make_config
+
+    sweep = spec.validate(with_(grid={"I_n": [-5.0]}, seeds=[0]), cwd=tmp_path)
+    run = sweep.sweep_dir / "cprl_Walker2d-v5_s0_In-5.0"
+    run.mkdir(parents=True)
+    old = make_config("cprl", "Walker2d-v5", 0, 1000000,
+                      {"eval_every": 10000, "eval_episodes": 30, "I_n": -5.0, "threads": 4},
+                      check_env=False)
+    (run / "config.json").write_text(old.to_json())
+    spec.reconcile_existing(sweep, sweep.trials())
+    assert sweep.trials()[0].overrides["threads"] == 4
+
+
+def test_restart_discards_only_sweep_outputs(tmp_path):
+    from cprl.sweep.runner import discard
+
+    root = tmp_path / "s"
+    for name in ("run_a", ".groups/g", ".ray/grid", "notes"):
+        (root / name).mkdir(parents=True)
+    (root / "run_a" / "config.json").write_text("{}")
+    (root / "notes" / "mine.txt").write_text("keep me")
+    (root / "sweep.json").write_text("{}")
+    assert discard(root) == 3
+    assert sorted(p.name for p in root.iterdir()) == ["notes"]
+
+
 def test_aggregate_matches_the_report():
     from analysis.stats import final_score
 

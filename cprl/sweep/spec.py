@@ -333,6 +333,8 @@ class Sweep:
     path: Path | None = None
     text: str = ""
     abbrev: dict[str, str] = field(default_factory=dict)
+    # Trial name -> the torch thread count its existing runs were started with (kept on resume).
+    kept_threads: dict[str, int] = field(default_factory=dict)
 
     @property
     def sweep_dir(self) -> Path:
@@ -371,6 +373,8 @@ class Sweep:
                     for group in self.seed_groups():
                         name, runs = naming.trial_names(algo, env, group, point, self.abbrev)
                         overrides = {**self.base_overrides(), **point}
+                        if name in self.kept_threads:
+                            overrides["threads"] = self.kept_threads[name]
                         out.append(Trial(name, algo, env, group, point, overrides, runs))
         return out
 
@@ -663,10 +667,11 @@ def reconcile_existing(sweep: Sweep, trials: list[Trial]) -> None:
             except (OSError, ValueError, KeyError, TypeError) as err:
                 raise SweepError("storage", f"{path} is unreadable ({err}); use --restart or "
                                             f"another name") from None
-            overrides = {k: v for k, v in trial.overrides.items()}
+            overrides = dict(trial.overrides)
             if "threads" not in sweep.config and "threads" in old:
                 overrides["threads"] = old["threads"]
                 trial.overrides["threads"] = old["threads"]
+                sweep.kept_threads[trial.name] = old["threads"]
             new = make_config(trial.algo, trial.env, seed, sweep.steps, overrides,
                               check_env=False).to_dict()
             for key, value in new.items():
