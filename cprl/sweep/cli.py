@@ -39,6 +39,15 @@ def fail(message: str, code: int = 2) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("\ncprl-sweep: interrupted; run the same command again to resume",
+              file=sys.stderr, flush=True)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.max_concurrent is not None and args.max_concurrent < 1:
@@ -77,9 +86,6 @@ def main(argv: list[str] | None = None) -> int:
                           verbose=args.verbose)
     except SweepError as err:
         return fail(f"{args.file}: {err}")
-    except KeyboardInterrupt:
-        runner.log("interrupted; run the same command again to resume")
-        return 130
 
 
 if __name__ == "__main__":

@@ -12,7 +12,9 @@ it also lists trials that finished in an earlier invocation.
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +23,29 @@ from typing import Any
 from ray.tune import Callback
 
 from cprl.sweep.trainable import TRIAL_FILE, aggregate, read_eval, read_record
+
+# Set when Ctrl-C (SIGINT) reached the driver during the Tune run. Tune's own handler ends the
+# run gracefully and keeps unfinished trials resumable, but tells nobody; LiveView chains a
+# handler in front of it that sets this (a module global: a restored search uses a pickled copy
+# of the callback).
+INTERRUPTED = threading.Event()
+
+
+def _chain_sigint() -> None:
+    current = signal.getsignal(signal.SIGINT)
+    if not callable(current) or getattr(current, "_cprl_chained", False):
+        return
+
+    def handler(sig, frame):
+        INTERRUPTED.set()
+        current(sig, frame)
+
+    handler._cprl_chained = True
+    try:
+        signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        pass
+
 
 EVENT_EVERY_S = 30.0
 REDRAW_EVERY_S = 1.0
@@ -125,6 +150,9 @@ class LiveView(Callback):
         return [base / name, base / ".groups" / name]
 
     # --- Tune hooks
+    def on_step_begin(self, iteration, trials, **info):
+        _chain_sigint()
+
     def on_trial_start(self, iteration, trials, trial, **info):
         row = self._row(trial)
         row.status = "running"
@@ -142,8 +170,10 @@ class LiveView(Callback):
 
     def on_trial_complete(self, iteration, trials, trial, **info):
         row = self._row(trial)
-        row.status = "done"
-        self._event(row, "finished  " + self._progress_text(row))
+        early = 0 < row.steps < self.total_steps
+        row.status = "stopped" if early else "done"
+        self._event(row, ("stopped early by the scheduler  " if early else "finished  ")
+                    + self._progress_text(row))
 
     def on_trial_recover(self, iteration, trials, trial, **info):
         row = self._row(trial)

@@ -230,6 +230,7 @@ def run(sweep: Sweep, address: str | None = None, max_concurrent: int | None = N
         log(f"{sweep.name}: {len(pending)} of {len(trials)} trials to run"
             + (f" ({done} finished earlier)" if done else "") + f" -> {sweep.sweep_dir}")
     startup = start_ray(address, verbose)
+    progress.INTERRUPTED.clear()
     import ray
 
     try:
@@ -288,11 +289,8 @@ def _fit_grid(sweep: Sweep, pending: list[Trial], max_concurrent: int | None) ->
 
 
 def _interrupted(results) -> bool:
-    """Did the experiment end with trials still unfinished (Ctrl-C: Tune's SIGINT handler ends
-    the run gracefully and leaves them pending/running in its state)?"""
-    analysis = getattr(results, "_experiment_analysis", None)
-    trials = getattr(analysis, "trials", None) or []
-    return any(getattr(t, "status", "") in ("RUNNING", "PENDING", "PAUSED") for t in trials)
+    """Did Ctrl-C end the Tune run (see progress.INTERRUPTED)?"""
+    return progress.INTERRUPTED.is_set()
 
 
 def _search_template(sweep: Sweep) -> dict[str, Any]:
