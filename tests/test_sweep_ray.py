@@ -233,6 +233,31 @@ def test_resume_after_sigkill_of_the_driver(tmp_path):
     assert_complete(root, 2)
 
 
+def test_ctrl_c_then_resume(tmp_path, cluster):
+    """Ctrl-C (SIGINT) ends the sweep gracefully with status 130; the same command resumes."""
+    path = write_sweep(tmp_path, "ctrlc", steps=1500, config={**TINY, "checkpoint_every": 100})
+    run = tmp_path / "results" / "ctrlc" / "sac_Pendulum-v1_s0"
+    proc = subprocess.Popen(sweep_cmd(path, "--address", cluster.address), cwd=tmp_path,
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: (run / "checkpoint" / "state.pt").exists(), 240, "a checkpoint", proc)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted; run the same command again to resume" in err
+    assert "Traceback" not in err
+    partial = eval_steps(run)
+    assert partial[-1] < 1500
+    done = run_sweep(path, "--address", cluster.address)
+    assert done.returncode == 0, done.stderr
+    assert eval_steps(run) == expected_eval_steps(1500, 100)
+    assert record(run)["attempts"][-1]["first_eval_step"] > 100
+    assert_complete(tmp_path / "results" / "ctrlc", 1)
+
+
 def test_injected_fault_is_retried_from_its_checkpoint(tmp_path, cluster):
     path = write_sweep(tmp_path, "fault", steps=600, max_failures=1,
                        config={**TINY, "eval_every": 200, "checkpoint_every": 200})
