@@ -336,7 +336,7 @@ class TrialRun:
         except BaseException as err:
             finish("error", "error", err)
             raise
-        if not result.finished:  # should_stop ended it early; not used except by tests
+        if not result.finished:  # train() ended early (should_stop never asks it to)
             finish("stopped", "stopped")
             return
         self._set_metrics()
