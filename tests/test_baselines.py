@@ -435,6 +435,37 @@ def test_lz_window_length_is_drawn_per_seed_from_its_own_stream():
     assert draws.min() == 3 and draws.max() == 49  # uniform over 3..49, both ends reached
 
 
+def test_lzsac_vectorized_seeds_match_separate_runs():
+    """Two seeds in one agent update exactly as two single-seed agents: windows, bonus and
+    all, each seed drawing from its own stream."""
+    rng = np.random.default_rng(6)
+    steps = [(rng.normal(size=(2, OBS)).astype(np.float32), rng.uniform(-1, 1, (2, ACT)),
+              rng.normal(size=2), t % 9) for t in range(120)]
+
+    def build(seeds, index):
+        cfg = make_config("lzsac", "Pendulum-v1", seeds[0], 1000,
+                          {"hidden_size": 32, "seeds": list(seeds)}, check_env=False)
+        agent = registry.get("lzsac")(cfg, OBS, ACT, list(seeds), CPU)
+        buffer = ReplayBuffer(len(seeds), 200, OBS, ACT, CPU)
+        for obs, act, rew, t in steps:
+            end = np.full(len(index), t == 8)
+            buffer.add(obs[index], act[index], rew[index], end, np.zeros(len(index), bool),
+                       obs[index], np.full(len(index), t))
+        return agent, buffer, SeedStreams(list(seeds), CPU)
+
+    together = build((10, 11), [0, 1])
+    singles = [build((10,), [0]), build((11,), [1])]
+    agent, buffer, streams = together
+    metrics_all = [agent.update(sample(agent, buffer, streams), streams) for _ in range(3)]
+    for member, (single, single_buffer, single_streams) in enumerate(singles):
+        for step in range(3):
+            metrics = single.update(sample(single, single_buffer, single_streams),
+                                    single_streams)
+            for name, value in metrics.items():
+                torch.testing.assert_close(metrics_all[step][name][member:member + 1], value,
+                                           rtol=1e-5, atol=1e-6, msg=name)
+
+
 def test_lz_bonus_enters_target_and_actor_loss_without_gradient():
     agent = make_agent("lzsac")
     streams = SeedStreams([0], CPU)
