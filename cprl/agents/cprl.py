@@ -90,12 +90,6 @@ class CPRL(LatentSAC):
             loss = loss + self.log_alpha.exp() * (nce - self.cfg.I_m)
         return loss
 
-    def clamp_duals(self) -> None:
-        lo, hi = math.log(self.cfg.dual_min), math.log(self.cfg.dual_max)
-        with torch.no_grad():
-            for p in self.dual_parameters():
-                p.clamp_(lo, hi)
-
     def dual_values(self) -> dict[str, torch.Tensor]:
         alpha, beta = self.multipliers()
         return {"alpha": alpha.squeeze(-1), "beta": beta.squeeze(-1)}

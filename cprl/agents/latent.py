@@ -6,7 +6,10 @@ information terms live in each method's own file.
 
 from __future__ import annotations
 
+import math
+
 import torch
+from torch import nn
 
 from cprl.agents.sac import SAC, Batch, Representation
 from cprl.networks import GaussianEncoder
@@ -51,3 +54,40 @@ class LatentSAC(SAC):
         # consumes the same random numbers; the encoder learns through the actor loss.
         _, z_next, _, _ = self.encode_pair(batch, streams)
         return Representation(next_policy_input=z_next)
+
+
+class KLConstrainedSAC(LatentSAC):
+    """LatentSAC plus a KL term weighted by one dual lambda with the constraint KL <= c
+    (`kl_constraint`): the common part of rpc and vib. Subclasses say which KL.
+
+    - Actor/encoder loss:  + lambda mean KL_t
+    - Dual:                L(lambda) = lambda (c - mean KL), so lambda rises while KL > c.
+    lambda is log-parameterized from `dual_init` and clipped to [dual_min, dual_max]; it is
+    logged in the `beta` column (the KL weight, as beta is CPRL's).
+    """
+
+    method_keys = LatentSAC.method_keys + ("kl_constraint", "dual_init", "dual_min",
+                                           "dual_max", "dual_lr")
+    logs = ("kl", "beta")
+
+    def build_representation(self) -> None:
+        super().build_representation()
+        self.log_lambda = nn.Parameter(torch.full((self.n_seeds,),
+                                                  math.log(self.cfg.dual_init)))
+
+    def dual_parameters(self):
+        return [self.log_lambda]
+
+    def kl_weight(self) -> torch.Tensor:
+        """lambda, [K, 1], a constant of the reward and the actor loss."""
+        return self.log_lambda.detach().exp().unsqueeze(-1)
+
+    def representation_loss(self, rep: Representation) -> torch.Tensor:
+        return (self.kl_weight() * rep.terms["kl"]).mean(-1)  # + lambda KL
+
+    def dual_loss(self, rep: Representation) -> torch.Tensor:
+        kl = rep.terms["kl"].detach().mean(-1)
+        return self.log_lambda.exp() * (self.cfg.kl_constraint - kl)  # lambda (c - KL)
+
+    def dual_values(self) -> dict[str, torch.Tensor]:
+        return {"beta": self.kl_weight().squeeze(-1)}

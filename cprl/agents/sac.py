@@ -148,7 +148,11 @@ class SAC(nn.Module):
         return 0.0
 
     def clamp_duals(self) -> None:
-        """Keep log-parameterized multipliers inside [dual_min, dual_max]."""
+        """Keep every log-parameterized multiplier inside [dual_min, dual_max]."""
+        lo, hi = math.log(self.cfg.dual_min), math.log(self.cfg.dual_max)
+        with torch.no_grad():
+            for p in self.dual_parameters():
+                p.clamp_(lo, hi)
 
     def dual_values(self) -> dict[str, torch.Tensor]:
         return {}
