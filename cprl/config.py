@@ -95,6 +95,23 @@ KEYS = tuple(FIELD_TYPES)
 RUN_KEYS = ("algo", "env", "seed", "steps")
 
 
+def parse_int(value: Any) -> int:
+    """Ints, integral floats and numeric strings such as '1e6' or '1_000_000' (YAML reads 1e6
+    as a string); a ValueError for anything else, bools included."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, str):
+        try:
+            number = float(value.replace("_", ""))
+        except ValueError:
+            number = math.nan
+        if number.is_integer():
+            return int(number)
+    raise ValueError(f"must be an integer, got {value!r}")
+
+
 def _coerce(name: str, value: Any) -> Any:
     """Coerce a value (a CLI string or a YAML/JSON scalar) to the field's type."""
     kind = FIELD_TYPES[name]
@@ -117,20 +134,10 @@ def _coerce(name: str, value: Any) -> Any:
             return False
         raise ConfigError(name, f"must be true or false, got {value!r}")
     if base == "int":
-        if isinstance(value, bool):
-            raise ConfigError(name, f"must be an integer, got {value!r}")
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
-            try:
-                number = float(value.replace("_", ""))
-            except ValueError:
-                number = math.nan
-            if number.is_integer():
-                return int(number)
-        raise ConfigError(name, f"must be an integer, got {value!r}")
+        try:
+            return parse_int(value)
+        except ValueError as err:
+            raise ConfigError(name, str(err)) from None
     if base == "float":
         if isinstance(value, bool):
             raise ConfigError(name, f"must be a number, got {value!r}")

@@ -18,7 +18,15 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 
-from cprl.config import FIELD_TYPES, KEYS, Config, ConfigError, config_from_dict, make_config
+from cprl.config import (
+    FIELD_TYPES,
+    KEYS,
+    Config,
+    ConfigError,
+    config_from_dict,
+    make_config,
+    parse_int,
+)
 from cprl.logger import EVAL_COLUMNS
 from cprl.sweep import naming
 
@@ -69,19 +77,10 @@ def parse_yaml(text: str) -> Any:
 # --------------------------------------------------------------------------- schema
 
 def _int_like(value: Any) -> Any:
-    """Ints, integral floats, and numeric strings such as '1e6' (YAML reads 1e6 as a string)."""
-    if isinstance(value, bool):
-        raise ValueError(f"must be an integer, got {value!r}")
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    if isinstance(value, str):
-        try:
-            number = float(value.replace("_", ""))
-        except ValueError:
-            raise ValueError(f"must be an integer, got {value!r}") from None
-        if number.is_integer():
-            return int(number)
-        raise ValueError(f"must be an integer, got {value!r}")
+    """Ints, integral floats, and numeric strings such as '1e6' (YAML reads 1e6 as a string);
+    other types pass through for pydantic to reject."""
+    if isinstance(value, (bool, float, str)):
+        return parse_int(value)
     return value
 
 
