@@ -43,6 +43,46 @@ class EnsembleLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class _EnsembleMLPFunction(torch.autograd.Function):
+    """A ReLU MLP's forward and backward written out, so the whole network is one autograd
+    node instead of three per layer. Weight gradients are skipped when the weights are
+    constants of the loss (detached), the input gradient when the input needs none.
+    Inputs: x, then (weight, bias) per layer. Checked against autograd in the tests."""
+
+    @staticmethod
+    def forward(ctx, x, *weights_and_biases):
+        weights, biases = weights_and_biases[0::2], weights_and_biases[1::2]
+        activations = [x]  # the input of every layer
+        for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            h = torch.baddbmm(b, activations[-1], w)
+            if i < len(weights) - 1:
+                activations.append(h.relu_())
+        ctx.save_for_backward(*activations, *weights)
+        return h
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        saved = ctx.saved_tensors
+        n = len(saved) // 2
+        activations, weights = saved[:n], saved[n:]
+        needs = ctx.needs_input_grad
+        grads = [None] * (1 + 2 * n)
+        for i in reversed(range(n)):
+            if needs[1 + 2 * i]:
+                grads[1 + 2 * i] = torch.bmm(activations[i].transpose(1, 2), grad)
+            if needs[2 + 2 * i]:
+                grads[2 + 2 * i] = grad.sum(1, keepdim=True)
+            if i == 0 and not needs[0]:
+                break
+            grad = torch.bmm(grad, weights[i].transpose(1, 2))
+            if i > 0:  # ReLU: pass the gradient where the layer's output was positive
+                torch.ops.aten.threshold_backward.grad_input(grad, activations[i], 0,
+                                                             grad_input=grad)  # in place
+        grads[0] = grad if needs[0] else None
+        return tuple(grads)
+
+
 class EnsembleMLP(nn.Module):
     """in -> hidden -> hidden -> out, ReLU, with a member axis."""
 
@@ -61,9 +101,19 @@ class EnsembleMLP(nn.Module):
             layer.reset_member(member, generator, zero=self.zero_last and i == 2)
 
     def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
-        x = F.relu(self.layers[0](x, frozen))
-        x = F.relu(self.layers[1](x, frozen))
-        return self.layers[2](x, frozen)
+        """frozen: the weights are constants of this loss (no weight gradients computed)."""
+        params = []
+        for layer in self.layers:
+            params += [layer.weight, layer.bias]
+        if frozen:
+            params = [p.detach() for p in params]
+        return _EnsembleMLPFunction.apply(x, *params)
+
+    def forward_reference(self, x: torch.Tensor) -> torch.Tensor:
+        """The same network through autograd, layer by layer (the tests' reference)."""
+        x = F.relu(self.layers[0](x))
+        x = F.relu(self.layers[1](x))
+        return self.layers[2](x)
 
 
 class TwinCritic(nn.Module):

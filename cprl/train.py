@@ -238,6 +238,9 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         _check_existing(d, c)
 
     set_threads(cfg.threads)
+    # Denormal floats (below 1.2e-38, e.g. Adam moments of gradients scaled by a multiplier
+    # near its 1e-6 floor) are slow on x86 and carry no signal here: flush them to zero.
+    torch.set_flush_denormal(True)
     device = torch.device(cfg.device)
     envs = [make_env(cfg.env) for _ in seeds]
     eval_envs = [make_env(cfg.env) for _ in seeds]

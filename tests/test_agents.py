@@ -9,6 +9,7 @@ from cprl.agents.sac import Batch
 from cprl.config import make_config
 from cprl.networks import (
     BilinearScore,
+    EnsembleMLP,
     GaussianEncoder,
     LatentModel,
     SquashedGaussianPolicy,
@@ -165,9 +166,9 @@ def test_alpha_rises_when_nce_below_i_m(nce_value, alpha_rises):
     rep = agent.represent(random_batch(), SeedStreams([0], CPU))
     rep.terms["nce"] = torch.full_like(rep.terms["nce"], nce_value)  # I_m = -1.4
     before = agent.log_alpha.item()
-    agent.dual_optim.zero_grad()
+    agent.actor_optim.zero_grad()
     agent.dual_loss(rep).sum().backward()
-    agent.dual_optim.step()
+    agent.actor_optim.step()
     assert (agent.log_alpha.item() > before) == alpha_rises
 
 
@@ -177,9 +178,9 @@ def test_beta_rises_when_kl_above_minus_i_n(kl_value, beta_rises):
     rep = agent.represent(random_batch(), SeedStreams([0], CPU))
     rep.terms["kl"] = torch.full_like(rep.terms["kl"], kl_value)  # I_n = -5: KL <= 5
     before = agent.log_beta.item()
-    agent.dual_optim.zero_grad()
+    agent.actor_optim.zero_grad()
     agent.dual_loss(rep).sum().backward()
-    agent.dual_optim.step()
+    agent.actor_optim.step()
     assert (agent.log_beta.item() > before) == beta_rises
 
 
@@ -263,6 +264,73 @@ def test_model_input_gradient_reaches_encoder_only_when_enabled(option):
     pred_mean.sum().backward()
     assert bool(touched(agent.encoder)) == option
     assert rep.terms["kl"].requires_grad
+
+
+# ----- the hand-written MLP backward against autograd -----
+
+def _mlp_pair(members=3, zero_last=False):
+    torch.manual_seed(0)
+    net = EnsembleMLP(members, 7, 4, 16, zero_last=zero_last).double()
+    for m in range(members):
+        net.reset_member(m, torch.Generator().manual_seed(m))
+    return net
+
+
+@pytest.mark.parametrize("input_grad", [False, True])
+def test_mlp_backward_matches_autograd(input_grad):
+    net = _mlp_pair()
+    x = torch.randn(3, 9, 7, dtype=torch.float64, requires_grad=input_grad)
+    upstream = torch.randn(3, 9, 4, dtype=torch.float64)
+    params = list(net.parameters())
+    ours = torch.autograd.grad((net(x) * upstream).sum(), params + ([x] if input_grad else []))
+    ref = torch.autograd.grad((net.forward_reference(x) * upstream).sum(),
+                              params + ([x] if input_grad else []))
+    assert len(ours) == len(ref)
+    for a, b in zip(ours, ref, strict=True):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(net(x), net.forward_reference(x))
+
+
+def test_mlp_gradcheck():
+    net = _mlp_pair(members=2)
+    x = torch.randn(2, 5, 7, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda inp, *p: net(inp), (x, *net.parameters()))
+
+
+def test_frozen_mlp_gives_input_gradient_and_no_weight_gradient():
+    net = _mlp_pair()
+    x = torch.randn(3, 9, 7, dtype=torch.float64, requires_grad=True)
+    net(x, frozen=True).sum().backward()
+    assert all(p.grad is None for p in net.parameters())
+    (ref,) = torch.autograd.grad(net.forward_reference(x).sum(), [x])
+    torch.testing.assert_close(x.grad, ref)
+
+
+@pytest.mark.parametrize("target_entropy, rises", [(100.0, True), (-100.0, False)])
+def test_temperature_rises_while_entropy_is_below_target(target_entropy, rises):
+    """SAC's temperature loss L(eps) = -eps (log pi + H_target): eps grows while the
+    entropy -log pi is below H_target."""
+    agent = make_agent("sac", target_entropy=target_entropy)
+    before = agent.log_temperature.item()
+    agent.update(random_batch(b=32), SeedStreams([0], CPU))
+    assert (agent.log_temperature.item() > before) == rises
+
+
+def test_one_actor_step_moves_temperature_and_duals_by_their_own_rates():
+    """The actor, temperature and multipliers share one Adam; each group keeps its own
+    learning rate. Adam's first step is lr * sign(grad), so each moves by exactly its lr."""
+    # dual_init 0.5: gradients far above Adam's eps, so the first step is lr * sign(grad).
+    agent = make_agent("cprl", temperature_lr=1e-2, dual_lr=1e-3, actor_lr=1e-4, dual_init=0.5)
+    temp0, alpha0, beta0 = (agent.log_temperature.item(), agent.log_alpha.item(),
+                            agent.log_beta.item())
+    policy0 = [p.clone() for p in agent.policy.parameters()]
+    agent.update(random_batch(b=32), SeedStreams([0], CPU))
+    assert abs(agent.log_temperature.item() - temp0) == pytest.approx(1e-2, rel=1e-3)
+    assert abs(agent.log_alpha.item() - alpha0) == pytest.approx(1e-3, rel=1e-3)
+    assert abs(agent.log_beta.item() - beta0) == pytest.approx(1e-3, rel=1e-3)
+    moved = max((p1 - p0).abs().max().item()
+                for p0, p1 in zip(policy0, agent.policy.parameters(), strict=True))
+    assert moved == pytest.approx(1e-4, rel=1e-2)
 
 
 def test_target_critic_follows_by_tau_after_the_critic_step():

@@ -25,6 +25,7 @@ from torch import nn
 
 from cprl.config import Config
 from cprl.networks import SquashedGaussianPolicy, TwinCritic
+from cprl.optim import LeanAdam
 from cprl.rng import SeedStreams
 
 
@@ -55,14 +56,6 @@ class Representation:
 
     next_policy_input: torch.Tensor  # input of pi at s' (the state, or z' ~ f(.|s'))
     terms: dict = field(default_factory=dict)  # method terms, e.g. kl, nce: [K, B]
-
-
-def _fused_adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
-    except (RuntimeError, TypeError):  # fused Adam unavailable for this device/dtype
-        return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
 class SAC(nn.Module):
@@ -97,13 +90,16 @@ class SAC(nn.Module):
         self.critic_target.requires_grad_(False)
         self.to(device)
 
-        self.critic_optim = _fused_adam(self.critic.parameters(), cfg.critic_lr, device)
-        self.actor_optim = _fused_adam(
-            list(self.policy.parameters()) + list(self.representation_parameters()),
-            cfg.actor_lr, device)
-        self.dual_optim = torch.optim.Adam(
-            [{"params": [self.log_temperature], "lr": cfg.temperature_lr},
-             {"params": list(self.dual_parameters()), "lr": cfg.dual_lr}])
+        self.critic_optim = LeanAdam([(list(self.critic.parameters()), cfg.critic_lr)])
+        # Actor, encoder/model/score, temperature and multipliers take one backward and one
+        # optimizer step: their losses share no parameters (each treats the others' values
+        # as constants), so this is the same update as separate optimizers, with less
+        # overhead.
+        self.actor_optim = LeanAdam([
+            (list(self.policy.parameters()) + list(self.representation_parameters()),
+             cfg.actor_lr),
+            ([self.log_temperature], cfg.temperature_lr),
+            (list(self.dual_parameters()), cfg.dual_lr)])
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
 
@@ -188,7 +184,7 @@ class SAC(nn.Module):
                       + cfg.gamma * (1.0 - batch.terminated) * soft_value)
         q = self.critic(batch.obs, batch.action)  # [K, 2, B]
         critic_loss = (q - target.unsqueeze(1)).pow(2).mean(-1).sum(1)  # per seed, [K]
-        self.critic_optim.zero_grad(set_to_none=True)
+        self.critic_optim.zero_grad()
         critic_loss.sum().backward()
         self.critic_optim.step()
 
@@ -198,16 +194,14 @@ class SAC(nn.Module):
         policy_loss = (temperature * next_log_prob - q_pi
                        - temperature * self.actor_bonus(batch, next_action)).mean(-1)
         actor_loss = policy_loss + self.representation_loss(rep)  # [K]
-        self.actor_optim.zero_grad(set_to_none=True)
-        actor_loss.sum().backward()
-        self.actor_optim.step()
 
-        # Temperature (SAC) and the method's multipliers (Eq. C7-C8), log-parameterized.
+        # Temperature (SAC) and the method's multipliers (Eq. C7-C8), log-parameterized; they
+        # see the actor's terms as constants, so one backward serves all of them.
         entropy_gap = (next_log_prob.detach() + self.target_entropy).mean(-1)
         temperature_loss = -self.log_temperature.exp() * entropy_gap
-        self.dual_optim.zero_grad(set_to_none=True)
-        (temperature_loss + self.dual_loss(rep)).sum().backward()
-        self.dual_optim.step()
+        self.actor_optim.zero_grad()
+        (actor_loss + temperature_loss + self.dual_loss(rep)).sum().backward()
+        self.actor_optim.step()
         self.clamp_duals()
 
         # Target critic EMA, Eq. C6.
@@ -226,11 +220,9 @@ class SAC(nn.Module):
     def checkpoint_state(self) -> dict:
         return {"modules": self.state_dict(),
                 "critic_optim": self.critic_optim.state_dict(),
-                "actor_optim": self.actor_optim.state_dict(),
-                "dual_optim": self.dual_optim.state_dict()}
+                "actor_optim": self.actor_optim.state_dict()}
 
     def load_checkpoint_state(self, state: dict) -> None:
         self.load_state_dict(state["modules"])
         self.critic_optim.load_state_dict(state["critic_optim"])
         self.actor_optim.load_state_dict(state["actor_optim"])
-        self.dual_optim.load_state_dict(state["dual_optim"])
