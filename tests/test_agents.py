@@ -276,11 +276,12 @@ def _mlp_pair(members=3, zero_last=False):
     return net
 
 
+@pytest.mark.parametrize("members", [1, 3])
 @pytest.mark.parametrize("input_grad", [False, True])
-def test_mlp_backward_matches_autograd(input_grad):
-    net = _mlp_pair()
-    x = torch.randn(3, 9, 7, dtype=torch.float64, requires_grad=input_grad)
-    upstream = torch.randn(3, 9, 4, dtype=torch.float64)
+def test_mlp_backward_matches_autograd(input_grad, members):
+    net = _mlp_pair(members)
+    x = torch.randn(members, 9, 7, dtype=torch.float64, requires_grad=input_grad)
+    upstream = torch.randn(members, 9, 4, dtype=torch.float64)
     params = list(net.parameters())
     ours = torch.autograd.grad((net(x) * upstream).sum(), params + ([x] if input_grad else []))
     ref = torch.autograd.grad((net.forward_reference(x) * upstream).sum(),
