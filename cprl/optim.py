@@ -29,10 +29,13 @@ class LeanAdam:
                             for p in params],
                 "exp_avg_sq": [torch.zeros_like(p, memory_format=torch.preserve_format)
                                for p in params],
-                # Fused Adam keeps float32 step counts on the parameters' device.
-                "step": [torch.zeros((), dtype=torch.float32, device=p.device)
-                         for p in params],
             })
+            # Fused Adam reads one float32 step count per parameter. They are views into one
+            # tensor, so a step increments them all with one op.
+            group = self.groups[-1]
+            device = params[0].device if params else torch.device("cpu")
+            group["step_counts"] = torch.zeros(len(params), dtype=torch.float32, device=device)
+            group["step"] = list(group["step_counts"].unbind())
 
     def zero_grad(self) -> None:
         for group in self.groups:
@@ -49,7 +52,10 @@ class LeanAdam:
                 continue
             params = [group["params"][i] for i in live]
             steps = [group["step"][i] for i in live]
-            torch._foreach_add_(steps, 1.0)
+            if len(live) == len(group["params"]):
+                group["step_counts"].add_(1.0)
+            else:
+                torch._foreach_add_(steps, 1.0)
             torch._fused_adam_(
                 params, [p.grad for p in params], [group["exp_avg"][i] for i in live],
                 [group["exp_avg_sq"][i] for i in live], [], steps, lr=group["lr"],
