@@ -239,5 +239,8 @@ class BilinearScore(nn.Module):
 
 def info_nce(logits: torch.Tensor) -> torch.Tensor:
     """NCE_i = logit_ii - logsumexp_j logit_ij (paper's log h/(h+U), Eq. B6); <= 0, and
-    -log B at chance. [K, B, B] -> [K, B]."""
-    return logits.diagonal(dim1=1, dim2=2) - torch.logsumexp(logits, dim=2)
+    -log B at chance. [K, B, B] -> [K, B]. Computed as minus the cross-entropy of row i
+    against class i: the same value, with PyTorch's fused log-softmax and its backward."""
+    k, b, _ = logits.shape
+    positives = torch.arange(b, device=logits.device).repeat(k)
+    return -F.cross_entropy(logits.reshape(k * b, b), positives, reduction="none").view(k, b)
