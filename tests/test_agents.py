@@ -307,6 +307,27 @@ def test_frozen_mlp_gives_input_gradient_and_no_weight_gradient():
     torch.testing.assert_close(x.grad, ref)
 
 
+@pytest.mark.parametrize("algo", ["sac", "cprl", "rpc", "vib", "lzsac", "non_infonce",
+                                  "non_cp"])
+def test_dual_losses_touch_only_their_multipliers(algo):
+    """The actor, temperature and dual losses share one backward, which is only the same as
+    separate optimizers if each dual loss treats every network as a constant."""
+    agent = make_agent(algo, dual_init=0.5)
+    batch = random_batch()
+    rep = agent.represent(batch, SeedStreams([0], CPU))
+    loss = agent.dual_loss(rep)
+    if not torch.is_tensor(loss):  # methods without multipliers
+        assert not agent.dual_parameters()
+        return
+    agent.zero_grad(set_to_none=True)
+    loss.sum().backward()
+    duals = {id(p) for p in agent.dual_parameters()}
+    for name, p in agent.named_parameters():
+        if id(p) not in duals:
+            assert p.grad is None, name
+    assert all(p.grad is not None for p in agent.dual_parameters())
+
+
 @pytest.mark.parametrize("target_entropy, rises", [(100.0, True), (-100.0, False)])
 def test_temperature_rises_while_entropy_is_below_target(target_entropy, rises):
     """SAC's temperature loss L(eps) = -eps (log pi + H_target): eps grows while the
