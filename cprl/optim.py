@@ -68,8 +68,10 @@ class LeanAdam:
                            for g in self.groups]}
 
     def load_state_dict(self, state: dict) -> None:
-        if len(state["groups"]) != len(self.groups):
-            raise ValueError("optimizer state has a different number of groups")
+        if "groups" not in state or len(state["groups"]) != len(self.groups):
+            raise ValueError("the checkpoint's optimizer state does not match this agent's "
+                             "(a checkpoint from an older version of the harness?); "
+                             "start the run afresh")
         with torch.no_grad():
             for group, saved in zip(self.groups, state["groups"], strict=True):
                 for key in ("exp_avg", "exp_avg_sq", "step"):

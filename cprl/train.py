@@ -263,7 +263,12 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                 env.close()
             return TrainResult(state["step"], True, True, [])
         step = state["step"]
-        agent.load_checkpoint_state(state["agent"])
+        try:
+            agent.load_checkpoint_state(state["agent"])
+        except (KeyError, ValueError, RuntimeError) as err:  # written by another version
+            raise RunConflictError(f"{checkpoint_path}: cannot resume from this checkpoint "
+                                   f"({type(err).__name__}: {err}); move the folder away "
+                                   "or start afresh") from err
         buffer.load(checkpoint_dir / "buffer")
         streams.load_state_dict(state["streams"])
         for rng, rng_state in zip(warmup_rngs, state["warmup_rngs"], strict=True):

@@ -1,5 +1,6 @@
 """LeanAdam against torch.optim.Adam: the same parameters after every step."""
 
+import pytest
 import torch
 from torch import nn
 
@@ -52,3 +53,11 @@ def test_lean_adam_state_round_trip_continues_identically():
     for p, q in zip(c_params, b_params, strict=True):
         torch.testing.assert_close(p, q)
     assert c.groups[0]["step"][0].item() == 2.0
+
+
+def test_foreign_optimizer_state_is_refused_clearly():
+    params = _params(0)
+    lean = LeanAdam([(params, 1e-2)])
+    torch_state = torch.optim.Adam(params).state_dict()  # e.g. an older checkpoint
+    with pytest.raises(ValueError, match="start the run afresh"):
+        lean.load_state_dict(torch_state)

@@ -334,3 +334,24 @@ def test_eval_row_is_written_as_plain_csv(tmp_path):
     text = (out / "eval.csv").read_text()
     assert "nan" not in text.lower() and "None" not in text
     assert list(csv.reader(io.StringIO(text)))[1][4] == ""
+
+
+def test_checkpoint_from_another_version_is_refused_with_one_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    cfg = make_config("sac", "InvertedPendulum-v5", 0, 300, TINY)
+    stop_after_checkpoint = iter([False] * 99 + [True])
+    train(cfg, out, checkpoint_dir=out / "checkpoint", progress=False,
+          should_stop=lambda: next(stop_after_checkpoint))
+    state_path = out / "checkpoint" / "state.pt"
+    state = torch.load(state_path, weights_only=True)
+    assert not state["finished"]
+    # What an older harness wrote: torch.optim state dicts instead of LeanAdam's.
+    params = [torch.nn.Parameter(torch.zeros(2))]
+    state["agent"]["critic_optim"] = torch.optim.Adam(params).state_dict()
+    torch.save(state, state_path)
+    code = train_main(["--algo", "sac", "--env", "InvertedPendulum-v5", "--seed", "0",
+                       "--steps", "300", "--out", str(out), "--quiet", *sets(TINY)])
+    err = capsys.readouterr().err.strip()
+    assert code != 0
+    assert len(err.splitlines()) == 1 and "cannot resume from this checkpoint" in err
+    assert len(read_csv(out / "eval.csv")) == 1  # what was logged is kept
