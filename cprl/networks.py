@@ -37,9 +37,7 @@ class EnsembleLinear(nn.Module):
         self.weight[member].copy_(w.t())
         self.bias[member, 0].uniform_(-bound, bound, generator=generator)
 
-    def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
-        if frozen:  # a constant of this loss: no gradient, and no weight-gradient compute
-            return torch.baddbmm(self.bias.detach(), x, self.weight.detach())
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.baddbmm(self.bias, x, self.weight)
 
 

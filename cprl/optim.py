@@ -23,19 +23,16 @@ class LeanAdam:
         self.betas, self.eps = betas, eps
         self.groups = []
         for lr, params in by_lr.items():
+            device = params[0].device if params else torch.device("cpu")
+            # Fused Adam reads one float32 step count per parameter; they are views of one
+            # tensor, so a step increments them all with one op.
+            step_counts = torch.zeros(len(params), dtype=torch.float32, device=device)
             self.groups.append({
                 "lr": lr, "params": params,
-                "exp_avg": [torch.zeros_like(p, memory_format=torch.preserve_format)
-                            for p in params],
-                "exp_avg_sq": [torch.zeros_like(p, memory_format=torch.preserve_format)
-                               for p in params],
+                "exp_avg": [torch.zeros_like(p) for p in params],
+                "exp_avg_sq": [torch.zeros_like(p) for p in params],
+                "step_counts": step_counts, "step": list(step_counts.unbind()),
             })
-            # Fused Adam reads one float32 step count per parameter. They are views into one
-            # tensor, so a step increments them all with one op.
-            group = self.groups[-1]
-            device = params[0].device if params else torch.device("cpu")
-            group["step_counts"] = torch.zeros(len(params), dtype=torch.float32, device=device)
-            group["step"] = list(group["step_counts"].unbind())
 
     def zero_grad(self) -> None:
         for group in self.groups:
