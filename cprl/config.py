@@ -69,6 +69,7 @@ class Config:
     lz_window_min: int = 3
     lz_window_max: int = 49
     lz_compressor: str = "lz4"
+    lz_bonus: str = "saved"  # saved: 4*dim(A) - delta bytes (SPEC 3); official: -delta bytes
 
     # --- measurement and bookkeeping ---
     eval_every: int = 10_000
@@ -217,6 +218,8 @@ def validate(cfg: Config, check_env: bool = True) -> Config:
     if cfg.lz_compressor not in ("lz4", "zlib", "bz2"):
         raise ConfigError("lz_compressor", f"must be one of lz4, zlib, bz2; got "
                                            f"{cfg.lz_compressor!r}")
+    if cfg.lz_bonus not in ("saved", "official"):
+        raise ConfigError("lz_bonus", f"must be one of saved, official; got {cfg.lz_bonus!r}")
     if cfg.threads < 0:
         raise ConfigError("threads", f"must be >= 0, got {cfg.threads}")
     if cfg.device != "cpu" and not cfg.device.startswith("cuda"):

@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "length_mean", "cot_mean", "cot_se",
-                "bz2_bytes", "bz2_action_bytes")
+                "bz2_bytes", "bz2_action_bytes", "bz2_bytes_per_step", "bz2_action_bytes_per_step")
 TRAIN_COLUMNS = ("step", "critic_loss", "actor_loss", "kl", "nce", "alpha", "beta",
                  "entropy_coef", "sps")
 

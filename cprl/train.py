@@ -181,6 +181,11 @@ def evaluate(agent, envs, scale: ActionScale, cfg: Config, step: int,
             "cot_mean": cot_mean, "cot_se": cot_se,
             "bz2_bytes": float(np.mean(rec["bz2"])),
             "bz2_action_bytes": float(np.mean(rec["bz2_act"])),
+            # SPEC section 4: size / T per episode, then the mean, so that an episode that
+            # ends early does not look compressible just for being short.
+            "bz2_bytes_per_step": float(np.mean(np.divide(rec["bz2"], rec["lengths"]))),
+            "bz2_action_bytes_per_step": float(np.mean(np.divide(rec["bz2_act"],
+                                                                 rec["lengths"]))),
         })
         traj = rec["traj"]
         traj["seeds"] = np.asarray(traj["seeds"], dtype=np.int64)

@@ -340,6 +340,9 @@ def test_non_cp_has_no_information_terms_and_the_encoder_learns_from_the_actor_l
 
 # ----- lzsac: the bonus -----
 
+RAW = 4 * ACT  # bytes of one raw float32 action: the "saved" bonus is RAW - extra bytes
+
+
 def lz4_extra_bytes(history, action, q=100.0):
     """Written out: how many bytes LZ4 (frame) adds for `action` after `history`."""
     h = np.floor(np.asarray(history, np.float32) * np.float32(q)).astype(np.float32)
@@ -372,8 +375,9 @@ def test_lz_bonus_prefers_constant_and_periodic_actions_to_random_ones():
     bonus = bonus_of(agent, [s[:-1] for s in seqs], [s[-1] for s in seqs])
     assert bonus.shape == (len(seqs),) and bonus.dtype == np.float32
     assert bonus[0] > bonus[2:].max() and bonus[1] > bonus[2:].max()
-    assert bonus[0] == 0 and bonus[1] == 0  # a repeat costs LZ4 no extra byte here
-    assert bonus[2:].mean() < -4  # a random action costs several of its 4 bytes per dim
+    assert bonus[0] == RAW and bonus[1] == RAW  # a repeat costs LZ4 no extra byte here
+    # A random action costs several of its 4 raw bytes per dim, so it saves few.
+    assert bonus[2:].mean() < RAW - 4
 
 
 def test_lz_bonus_matches_a_direct_lz4_computation():
@@ -392,8 +396,20 @@ def test_lz_bonus_matches_a_direct_lz4_computation():
         seqs.append(s)
         nexts.append(s[-1] if kind == 1 else rng.uniform(-1, 1, ACT))
     bonus = bonus_of(agent, seqs, nexts)
-    expected = [-lz4_extra_bytes(s, a) for s, a in zip(seqs, nexts, strict=True)]
+    expected = [RAW - lz4_extra_bytes(s, a) for s, a in zip(seqs, nexts, strict=True)]
     np.testing.assert_array_equal(bonus, np.asarray(expected, np.float32))
+
+
+def test_official_lz_bonus_is_minus_the_extra_bytes_alone():
+    """`lz_bonus: official` (simple_priors): b = -delta bytes, i.e. "saved" minus 4 dim(A)."""
+    official, saved = make_agent("lzsac", lz_bonus="official"), make_agent("lzsac")
+    rng = np.random.default_rng(4)
+    seqs = [rng.uniform(-1, 1, (30, ACT)) for _ in range(6)] + [np.tile([0.4, 0.4], (30, 1))]
+    nexts = [rng.uniform(-1, 1, ACT) for _ in range(6)] + [np.array([0.4, 0.4])]
+    got = bonus_of(official, seqs, nexts)
+    expected = [-lz4_extra_bytes(s, a) for s, a in zip(seqs, nexts, strict=True)]
+    np.testing.assert_array_equal(got, np.asarray(expected, np.float32))
+    np.testing.assert_array_equal(bonus_of(saved, seqs, nexts) - got, np.full(7, RAW, np.float32))
 
 
 def test_lz_window_keeps_only_the_last_l_actions():
@@ -402,7 +418,7 @@ def test_lz_window_keeps_only_the_last_l_actions():
     seqs = [rng.uniform(-1, 1, (40, ACT)) for _ in range(5)] + [rng.uniform(-1, 1, (2, ACT))]
     nexts = [rng.uniform(-1, 1, ACT) for _ in seqs]
     bonus = bonus_of(agent, seqs, nexts, windows=[7])
-    expected = [-lz4_extra_bytes(s[-7:], a) for s, a in zip(seqs, nexts, strict=True)]
+    expected = [RAW - lz4_extra_bytes(s[-7:], a) for s, a in zip(seqs, nexts, strict=True)]
     np.testing.assert_array_equal(bonus, np.asarray(expected, np.float32))
 
 
@@ -416,7 +432,7 @@ def test_lz_compressor_choice(name, compress):
     for s, a, got in zip(seqs, nexts, bonus, strict=True):
         h = np.floor(s.astype(np.float32) * np.float32(100)).astype(np.float32).tobytes()
         x = np.floor(a.astype(np.float32) * np.float32(100)).astype(np.float32).tobytes()
-        assert got == -(len(compress(h + x)) - len(compress(h)))
+        assert got == RAW - (len(compress(h + x)) - len(compress(h)))
 
 
 def test_lz_window_length_is_drawn_per_seed_from_its_own_stream():
@@ -481,7 +497,7 @@ def test_lz_bonus_enters_target_and_actor_loss_without_gradient():
     for i in range(32):
         n = min(w, int(length[0, i]))
         h = history[0, i, history.shape[2] - n:].numpy()
-        assert target_bonus[0, i].item() == -lz4_extra_bytes(h, next_action[0, i].detach())
+        assert target_bonus[0, i].item() == RAW - lz4_extra_bytes(h, next_action[0, i].detach())
 
 
 def test_lzsac_without_histories_says_what_is_missing():
@@ -584,18 +600,9 @@ def test_train_csv_fills_exactly_the_columns_that_apply(tmp_path, name):
 
 # ----- learning (slow) -----
 
-LZSAC_LIVING_COST = pytest.mark.xfail(
-    strict=True,
-    reason="SPEC's bonus -(len C(h+a) - len C(h)) is about -4 bytes per action dimension for "
-           "almost every action, a per-step cost eps*4*dim(A) that makes ending the episode pay "
-           "on a terminating task; seed 0 first reaches 1000 at 24k steps (docs/methods.md). "
-           "Strict: if lzsac starts passing, this must be revisited.")
-
-
 @pytest.mark.slow
 # sac and cprl are held to the stricter 15k-step budget in tests/test_train.py.
-@pytest.mark.parametrize("name", [pytest.param(n, marks=LZSAC_LIVING_COST) if n == "lzsac"
-                                  else n for n in NAMES if n not in ("sac", "cprl")])
+@pytest.mark.parametrize("name", [n for n in NAMES if n not in ("sac", "cprl")])
 def test_learns_inverted_pendulum_within_20k_steps(tmp_path, name):
     cfg = make_config(name, "InvertedPendulum-v5", 0, 20_000,
                       {"learning_starts": 1000, "eval_every": 2000, "eval_episodes": 5,

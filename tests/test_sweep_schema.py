@@ -85,6 +85,8 @@ BAD = [
     ("impossible-cross-field", with_(grid={"std_min": [20.0]}), "grid", "std_max"),
     ("grid-not-for-algo", with_(algos=["sac", "cprl"]), "grid.I_n", "does not apply to sac"),
     ("grid-also-in-config", with_(config={"I_n": -5.0}), "grid.I_n", "config"),
+    ("bad-lz-bonus", with_(algos=["lzsac"], grid={}, config={"lz_bonus": "bytes"}),
+     "config.lz_bonus", "saved, official"),
     ("bad-name", with_(name="a/b"), "name", "folder"),
     ("zero-steps", with_(steps=0), "steps", "positive"),
     ("zero-cpu", with_(resources={"cpu": 0}), "resources.cpu", "positive"),

@@ -93,7 +93,7 @@ def test_trajectories_replay_to_the_logged_energy_distance_and_bzip2(tmp_path):
     npz = np.load(out / "trajectories.npz")
     row = read_csv(out / "eval.csv")[-1]
     env = make_env("Hopper-v5")
-    cots, sizes = [], []
+    cots, sizes, lengths = [], [], []
     for i, seed in enumerate(npz["seeds"]):
         obs, info = env.reset(seed=int(seed))
         x0, energy, states = info["x_root"], 0.0, []
@@ -106,8 +106,14 @@ def test_trajectories_replay_to_the_logged_energy_distance_and_bzip2(tmp_path):
         assert info["x_root"] - x0 == pytest.approx(npz["distance"][i], rel=1e-9)
         cots.append(cost_of_transport(energy, info["x_root"] - x0))
         sizes.append(bzip2_sizes(np.stack(states), npz[f"ep{i}_actions"]))
+        lengths.append(len(states))
     assert float(row["bz2_bytes"]) == pytest.approx(np.mean([s[0] for s in sizes]))
     assert float(row["bz2_action_bytes"]) == pytest.approx(np.mean([s[1] for s in sizes]))
+    # Per step: the mean over episodes of size / T, not the mean size over the mean length.
+    assert float(row["bz2_bytes_per_step"]) == pytest.approx(
+        np.mean([s[0] / n for s, n in zip(sizes, lengths, strict=True)]))
+    assert float(row["bz2_action_bytes_per_step"]) == pytest.approx(
+        np.mean([s[1] / n for s, n in zip(sizes, lengths, strict=True)]))
     finite = [c for c in cots if math.isfinite(c)]
     if finite:
         assert float(row["cot_mean"]) == pytest.approx(np.mean(finite))
@@ -188,6 +194,7 @@ BAD = [
     (["--set", "kl_constraint=-1"], "kl_constraint"),
     (["--set", "gamma=1.5"], "gamma"),
     (["--set", "model_input_grad=maybe"], "model_input_grad"),
+    (["--algo", "lzsac", "--set", "lz_bonus=bytes"], "lz_bonus"),
     (["--set", "seed=3"], "seed"),
     (["--set", "batch_size"], "--set"),
 ]

@@ -7,11 +7,14 @@ Plain SAC on raw states (pi(a|s), no encoder), plus one bonus with no gradient:
 - History: h = the last n actions of the transition's own episode, up to and including a_t,
   n = min(L, actions the episode has in the ring). L is drawn once per update, uniformly in
   [`lz_window_min`, `lz_window_max`] = [3, 49], from each seed's own random stream.
-- Bonus of the next action a' ~ pi(.|s'):
-      b(a') = -(len C(q(h) ++ q(a')) - len C(q(h)))   [bytes]
-  C is `lz_compressor`: lz4 (LZ4 frame format, `lz4.frame.compress`, default), zlib or bz2.
-  A predictable a' costs few extra bytes, so its bonus is near 0; a surprising one costs up
-  to its raw size (4 bytes per action dimension).
+- Bonus of the next action a' ~ pi(.|s'), `lz_bonus: saved` (default, SPEC section 3):
+      b(a') = 4 dim(A) - (len C(q(h) ++ q(a')) - len C(q(h)))   [bytes]
+  the bytes C saves on a' against storing it raw (4 bytes per float32 dimension): a code
+  length gain log p(a'|h) - log u(a') over a uniform code, about 0 for a surprising a' and
+  up to 4 dim(A) for a predictable one. `lz_bonus: official` drops the 4 dim(A), as the
+  official code does; that is a per-step cost of about -4 dim(A) on tasks that terminate
+  (docs/methods.md). C is `lz_compressor`: lz4 (LZ4 frame format, `lz4.frame.compress`,
+  default), zlib or bz2.
 - Critic target: y = 0.1 r + gamma (1 - d)(min_i Qbar_i(s', a') - eps log pi(a'|s') + eps b(a'))
 - Actor loss:    L = mean[eps log pi(a'|s') - min_i Q_i(s', a') - eps b(a')]
   b has no gradient, so it shapes the policy only through Q.
@@ -41,8 +44,9 @@ HISTORY_KEY = "action_history"  # Batch.extras: (actions [K, B, W, act], length 
 
 class LZSAC(SAC):
     name = "lzsac"
-    description = "SAC + bonus of minus the LZ4 bytes the next action adds to its history"
-    method_keys = ("lz_quantization", "lz_window_min", "lz_window_max", "lz_compressor")
+    description = "SAC + bonus of the LZ4 bytes compression saves on the next action"
+    method_keys = ("lz_quantization", "lz_window_min", "lz_window_max", "lz_compressor",
+                   "lz_bonus")
     logs = ()
     needs_action_history = True  # the trainer puts buffer windows into Batch.extras
 
@@ -66,7 +70,7 @@ class LZSAC(SAC):
 
     def compression_bonus(self, history: torch.Tensor, length: torch.Tensor,
                           next_action: torch.Tensor, windows: np.ndarray) -> np.ndarray:
-        """b(a') for every sample: [K, B] float32 (bytes, <= 0 unless C shrinks).
+        """b(a') for every sample: [K, B] float32 bytes.
 
         history [K, B, W, act] right-aligned (last `length` entries valid), next_action
         [K, B, act], windows [K]. One numpy op quantizes all windows; each sample then needs
@@ -85,7 +89,8 @@ class LZSAC(SAC):
         extra = np.empty(k * b, dtype=np.float32)
         for i, (s, m) in enumerate(zip(start.tolist(), end_history.tolist(), strict=True)):
             extra[i] = len(compress(data[s:m + row])) - len(compress(data[s:m]))
-        return -extra.reshape(k, b)
+        raw = row if self.cfg.lz_bonus == "saved" else 0  # 4 dim(A): a' stored uncompressed
+        return raw - extra.reshape(k, b)
 
     def lz_bonus(self, batch: Batch, next_action: torch.Tensor) -> torch.Tensor:
         """b(a') [K, B] on the agent's device, computed once per batch and cached."""

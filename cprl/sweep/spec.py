@@ -204,7 +204,7 @@ def _pydantic_error(err: ValidationError) -> SweepError:
 SPEC_METHOD_KEYS = frozenset({
     "latent_dim", "mean_bound", "std_min", "std_max", "model_input_grad", "I_m", "I_n",
     "kl_constraint", "dual_init", "dual_min", "dual_max", "dual_lr", "lz_quantization",
-    "lz_window_min", "lz_window_max", "lz_compressor",
+    "lz_window_min", "lz_window_max", "lz_compressor", "lz_bonus",
 })
 # Set by the sweep file's own fields, never through config/grid/search.
 TOP_LEVEL_KEYS = {"algo": "algos", "env": "envs", "seed": "seeds", "seeds": "seeds",
