@@ -1,0 +1,226 @@
+"""Stable-Baselines3 SAC as the reference, measured by the harness's own evaluation.
+
+Trains SB3 SAC on the same tasks, seeds and budget as `sweeps/repro.yaml` and writes SPEC
+section 7 files, so `cprl-report` reads it beside our methods (as the reference `sb3_sac`):
+
+    python benchmarks/sb3_reference.py --out results/repro              # 2 envs x 3 seeds
+    python benchmarks/sb3_reference.py --envs Hopper-v5 --seeds 0 --steps 20000 --out /tmp/x
+
+SB3's settings follow SPEC section 3 where SB3 has the knob: 2x256 MLPs, lr 3e-4, batch 256,
+buffer 1M, learning_starts 10k (uniform-random actions), gamma 0.99, tau 0.005, automatic
+temperature (initial 1.0) with target -dim(A), one update per env step. SB3 has no reward
+scale: its rewards are unscaled, which is SB3's own default and part of what is compared.
+
+Every `--eval-every` steps the policy is evaluated by `cprl.train.evaluate`: the same reset
+seeds (`eval_reset_seed(seed, step, episode)`), the same deterministic action (tanh of the
+Gaussian mean), the same EnergyMeter, CoT and bzip2 code, and the same eval.csv columns and
+trajectories.npz. train.csv holds SB3's critic and actor losses and temperature, averaged
+over each log interval (kl, nce, alpha, beta stay empty).
+
+Each run is one process with `--threads` torch threads (default 1); `--jobs` runs that many
+at once. A run writes into a hidden `.<name>.partial/` folder and is renamed to `<name>/`
+only when it has finished, so an interrupted run leaves nothing the report could mistake for
+a result; the same command skips finished runs and restarts unfinished ones from step 0
+(SB3's replay buffer is not checkpointed).
+
+SB3 is an optional extra: pip install -c constraints-cpu.txt -e ".[bench]".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+ALGO = "sb3_sac"
+DEFAULT_ENVS = ("Hopper-v5", "HalfCheetah-v5")
+
+
+def run_name(env: str, seed: int) -> str:
+    return f"{ALGO}_{env}_s{seed}"
+
+
+def sb3_settings(args) -> dict:
+    """What SB3's SAC is given; config.json records it."""
+    return {"policy": "MlpPolicy", "net_arch": [256, 256], "learning_rate": 3e-4,
+            "batch_size": 256, "buffer_size": 1_000_000, "learning_starts": args.learning_starts,
+            "gamma": 0.99, "tau": 0.005, "ent_coef": "auto", "target_entropy": "auto (-dim(A))",
+            "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1}
+
+
+class SB3Actor:
+    """`cprl.train.evaluate`'s agent interface over an SB3 policy: deterministic actions in
+    [-1, 1] (SB3's squashed space; `ActionScale` maps them onto the env's bounds exactly as
+    SB3's `unscale_action` would)."""
+
+    def __init__(self, model, seed: int):
+        self.model, self.seeds = model, [seed]
+
+    def act(self, obs, _streams):
+        import torch
+
+        with torch.no_grad():  # obs [K=1, 1, obs_dim]
+            action = self.model.policy.actor(obs.reshape(1, -1), deterministic=True)
+        return action.reshape(1, 1, -1)
+
+
+def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
+    """One SB3 run, written into `out` (SPEC section 7 files)."""
+    import numpy as np
+    import stable_baselines3
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from cprl.envs import make_env
+    from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
+    from cprl.train import ActionScale, _save_npz, evaluate
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(seed)
+    settings = sb3_settings(args)
+    train_env, eval_env = make_env(env_id), make_env(env_id)
+    act_dim = int(np.prod(train_env.action_space.shape))
+    config = {"algo": ALGO, "env": env_id, "seed": seed, "steps": steps,
+              "learning_starts": args.learning_starts, "batch_size": settings["batch_size"],
+              "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+              "reference": True, "implementation": "stable-baselines3",
+              "sb3_version": stable_baselines3.__version__, "torch_version": torch.__version__,
+              "target_entropy": -float(act_dim), "threads": args.threads, "sb3": settings}
+    out.mkdir(parents=True)
+    write_atomic(out / "config.json", json.dumps(config, indent=2) + "\n")
+    eval_log, train_log = CsvLog(out / "eval.csv", EVAL_COLUMNS), CsvLog(out / "train.csv",
+                                                                         TRAIN_COLUMNS)
+    eval_log.start()
+    train_log.start()
+
+    model = SAC(settings["policy"], train_env, learning_rate=settings["learning_rate"],
+                buffer_size=settings["buffer_size"], learning_starts=args.learning_starts,
+                batch_size=settings["batch_size"], tau=settings["tau"],
+                gamma=settings["gamma"], train_freq=1, gradient_steps=1, ent_coef="auto",
+                target_entropy="auto", target_update_interval=1,
+                policy_kwargs={"net_arch": settings["net_arch"]}, seed=seed, device="cpu",
+                verbose=0)
+    scale = ActionScale(eval_env.action_space)
+    eval_cfg = SimpleNamespace(eval_episodes=args.eval_episodes)
+    actor = SB3Actor(model, seed)
+
+    class Harness(BaseCallback):
+        """Log intervals (train.csv) and the harness's evaluation (eval.csv)."""
+
+        def _on_training_start(self) -> None:
+            self.sums: dict[str, float] = {}
+            self.n = 0
+            self.t0, self.step0 = time.perf_counter(), 0
+
+        def _on_step(self) -> bool:
+            step = self.num_timesteps
+            # SB3 records the last update's means here; this step's update runs after it.
+            values = self.model.logger.name_to_value
+            if "train/critic_loss" in values:
+                for ours, theirs in (("critic_loss", "train/critic_loss"),
+                                     ("actor_loss", "train/actor_loss"),
+                                     ("entropy_coef", "train/ent_coef")):
+                    self.sums[ours] = self.sums.get(ours, 0.0) + float(values[theirs])
+                self.n += 1
+            if step % args.log_every == 0 or step == steps:
+                now = time.perf_counter()
+                sps = (step - self.step0) / max(now - self.t0, 1e-9)
+                self.t0, self.step0 = now, step
+                if self.n:
+                    row = {k: v / self.n for k, v in self.sums.items()}
+                    if not all(math.isfinite(v) for v in row.values()):
+                        raise RuntimeError(f"SB3 SAC diverged at step {step}: {row}")
+                    train_log.write({**row, "step": step, "sps": sps})
+                    self.sums, self.n = {}, 0
+            if step % args.eval_every == 0 or step == steps:
+                rows, trajectories = evaluate(actor, [eval_env], scale, eval_cfg, step,
+                                              torch.device("cpu"))
+                eval_log.write(rows[0])
+                _save_npz(out / "trajectories.npz", trajectories[0])
+                print(f"{out.name}: step {step:,} return {rows[0]['return_mean']:.1f}",
+                      file=sys.stderr, flush=True)
+            return True
+
+    try:
+        model.learn(total_timesteps=steps, callback=Harness(), log_interval=None,
+                    progress_bar=False)
+    finally:
+        eval_log.close()
+        train_log.close()
+        train_env.close()
+        eval_env.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--learning-starts", type=int, default=10_000)
+    p.add_argument("--eval-every", type=int, default=10_000)
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--log-every", type=int, default=1_000)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
+    p.add_argument("--out", type=Path, required=True, help="e.g. results/repro")
+    p.add_argument("--worker", nargs=2, metavar=("ENV", "SEED"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+
+    if args.worker:  # one run, in this process
+        env_id, seed = args.worker[0], int(args.worker[1])
+        final = args.out / run_name(env_id, seed)
+        partial = args.out / f".{final.name}.partial"
+        shutil.rmtree(partial, ignore_errors=True)
+        start = time.perf_counter()
+        train_one(env_id, seed, args.steps, partial, args)
+        record = json.loads((partial / "config.json").read_text())
+        record["wall_s"] = round(time.perf_counter() - start, 1)
+        (partial / "config.json").write_text(json.dumps(record, indent=2) + "\n")
+        partial.rename(final)
+        return 0
+
+    from cprl.envs import check_env_id
+    from cprl.config import ConfigError
+
+    for env_id in args.envs:
+        try:
+            check_env_id(env_id)
+        except ConfigError as err:
+            print(f"sb3_reference: error: --envs: {err}", file=sys.stderr)
+            return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    todo = [(e, s) for e in args.envs for s in args.seeds
+            if not (args.out / run_name(e, s) / "eval.csv").exists()]
+    done = len(args.envs) * len(args.seeds) - len(todo)
+    print(f"sb3_reference: {len(todo)} run(s) to train, {done} finished earlier -> {args.out}",
+          file=sys.stderr)
+    forward = ["--steps", args.steps, "--learning-starts", args.learning_starts,
+               "--eval-every", args.eval_every, "--eval-episodes", args.eval_episodes,
+               "--log-every", args.log_every, "--threads", args.threads, "--out", args.out]
+    running: list[tuple[subprocess.Popen, str]] = []
+    failed = []
+    while todo or running:
+        while todo and len(running) < args.jobs:
+            env_id, seed = todo.pop(0)
+            cmd = [sys.executable, __file__, "--worker", env_id, str(seed), *map(str, forward)]
+            running.append((subprocess.Popen(cmd), run_name(env_id, seed)))
+        time.sleep(1.0)
+        for proc, name in list(running):
+            if proc.poll() is not None:
+                running.remove((proc, name))
+                print(f"sb3_reference: {name} {'finished' if proc.returncode == 0 else 'FAILED'}",
+                      file=sys.stderr, flush=True)
+                if proc.returncode != 0:
+                    failed.append(name)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
