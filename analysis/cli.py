@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from analysis import claims as claims_mod
 from analysis import figures as figs
 from analysis import tables as tabs
 from analysis.html import build_html
@@ -96,6 +97,11 @@ def _build(args, results, work: Path) -> tuple[list[str], int]:
     if len(left_out):
         notes.append(f"{len(left_out)} run(s) in progress are in the learning curves but "
                      "not in the final tables (use --include-incomplete to change that)")
+    old_evals = [r.run_id for r in results.runs
+                 if r.evals["bz2_bytes_per_step"].isna().all()]
+    if old_evals:
+        notes.append(f"{len(old_evals)} run(s) have no per-step bzip2 sizes (eval.csv written "
+                     "before those columns existed); they are empty in the per-step tables")
     fallback = finals[finals["used"] & finals["window_fallback"]]
     if len(fallback):
         notes.append(f"{len(fallback)} run(s) had no evaluation inside the final window; "
@@ -116,12 +122,43 @@ def _build(args, results, work: Path) -> tuple[list[str], int]:
               ("Table D2 (IQM)", lambda: tabs.iqm_table(finals, options)),
               ("CoT table", lambda: tabs.cot_table(finals, options)),
               ("bzip2 table", lambda: tabs.bz2_table(finals, options)),
-              ("bzip2 table (actions)", lambda: tabs.bz2_table(finals, options, True))]
+              ("bzip2 table (actions)", lambda: tabs.bz2_table(finals, options, True)),
+              ("bzip2 table per step", lambda: tabs.bz2_table(finals, options, per_step=True)),
+              ("bzip2 table per step (actions)",
+               lambda: tabs.bz2_table(finals, options, True, per_step=True))]
     for label, make in makers:
         kind = guarded(label, make)
         if kind is not None and guarded(label, lambda k=kind: tabs.write_table(k, table_dir)):
             kinds.append(kind)
             notes += [n for n in kind.notes if n.startswith("sweep ")]
+
+    # The paper's claims and the reference comparison (analysis/claims.py).
+    summaries = []
+    claims = guarded("claims table", lambda: claims_mod.claims_table(
+        results, finals, args.final_window, args.bootstrap_reps, args.bootstrap_seed))
+    if claims is not None:
+        note = claims_mod.claims_note(args.bootstrap_reps, args.bootstrap_seed,
+                                      args.final_window)
+        guarded("claims table", lambda: claims_mod.write_claims(claims, table_dir, note))
+        summaries.append(("The paper's claims at this scale", note,
+                          ["sweep", "claim", "task", "measure", "what this scale shows",
+                           "verdict"],
+                          [[r.sweep, r.claim, r.task, r.measure, r.shows, r.verdict]
+                           for r in claims.itertuples()], "claims"))
+    reference = guarded("reference comparison", lambda: claims_mod.reference_table(
+        results, args.bootstrap_reps, args.bootstrap_seed))
+    if reference is not None and not reference.empty:
+        guarded("reference comparison", lambda: claims_mod.write_reference(reference,
+                                                                           table_dir))
+        summaries.append((
+            "Our methods against their reference implementations",
+            f"Per run: mean return of its last {claims_mod.LAST_EVALS} evaluations; seeds' "
+            "mean; ratio ours / reference [95% stratified-bootstrap CI].",
+            ["sweep", "task", "ours", "reference", "ratio [95% CI]", "verdict"],
+            [[r.sweep, r.task, f"{r.ours} {r.ours_mean:.1f} (n={r.n_ours})",
+              f"{r.reference} {r.reference_mean:.1f} (n={r.n_reference})",
+              f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]",
+              f"{r.verdict} ({r.target})"] for r in reference.itertuples()], "reference"))
 
     fig_options = figs.FigureOptions(d4_actuators=args.d4_actuators,
                                      d4_episode=args.d4_episode, d4_steps=args.d4_steps)
@@ -158,7 +195,8 @@ def _build(args, results, work: Path) -> tuple[list[str], int]:
                     + (",".join(map(str, args.d4_actuators)) if args.d4_actuators
                        else "first three")),
     }
-    page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings)
+    page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings,
+                      summaries)
     (work / "report.html").write_text(page, encoding="utf-8")
     return notes, len(made)
 

@@ -32,6 +32,7 @@ from analysis.style import (  # noqa: E402
     MPL_RC,
     algo_sort_key,
     color,
+    is_reference,
     method_label,
     sweep_sort_key,
     task_sort_key,
@@ -110,8 +111,9 @@ def _style_for(rows: list[tuple[str, str]]) -> dict[tuple[str, str], dict]:
     for algo, grid in rows:
         k = rank.get(algo, 0)
         rank[algo] = k + 1
-        out[(algo, grid)] = {"color": color(algo), "linestyle": LINESTYLES[k % len(LINESTYLES)],
-                             "rank": k}
+        # A reference implementation is always dashed, so it never reads as one of ours.
+        linestyle = "--" if is_reference(algo) else LINESTYLES[k % len(LINESTYLES)]
+        out[(algo, grid)] = {"color": color(algo), "linestyle": linestyle, "rank": k}
     return out
 
 
@@ -266,16 +268,19 @@ def fig_d3(finals: pd.DataFrame, folder: Path) -> FigureSet:
 
 
 def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
-    """Fig. D5: bzip2 sizes normalized per task by the largest method mean, per sweep; two
-    panels (states + actions, actions only), each with an 'all tasks' group averaging the
-    normalized sizes over the tasks every method has."""
+    """Fig. D5: bzip2 sizes normalized per task by the largest method mean, per sweep; panels
+    for states + actions and actions only, as totals (the paper's) and per step (size / T,
+    SPEC section 4; results from before those columns have no per-step panels), each with an
+    'all tasks' group averaging the normalized sizes over the tasks every method has."""
     out = FigureSet()
     used = finals[finals["used"]]
     for sweep in sorted_sweeps(used["sweep"]):
         part = used[used["sweep"] == sweep]
         rows = method_rows(part)
         panels = []
-        for column, title in (("bz2", "States + actions"), ("bz2_action", "Actions only")):
+        for column, title in (("bz2", "States + actions"), ("bz2_action", "Actions only"),
+                              ("bz2_per_step", "States + actions, per step"),
+                              ("bz2_action_per_step", "Actions only, per step")):
             tasks = [t for t in sorted_tasks(part["env"])
                      if np.isfinite(part.loc[part["env"] == t, column].to_numpy(float)).any()]
             if tasks:
@@ -285,7 +290,7 @@ def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
                              "(non-MuJoCo tasks)")
             continue
         n_groups = max(len(p[2]) for p in panels) + 1
-        fig, axes = _new_figure(len(panels), ncols=1,
+        fig, axes = _new_figure(len(panels), ncols=min(2, len(panels)),
                                 panel=(max(6.0, 0.25 * n_groups * len(rows) + 2.5), 3.4))
         for ax, (column, title, tasks) in zip(axes, panels, strict=True):
             norm = np.full((len(rows), len(tasks)), np.nan)
@@ -324,7 +329,8 @@ def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
             fig, folder, f"fig_d5_bz2_{safe_name(sweep)}", "Fig. D5",
             f"bzip2 size of evaluation trajectories (sweep {sweep_label(sweep)}), normalized "
             "per task by the largest method mean; 'All tasks' averages the normalized sizes "
-            "over the tasks every method has."))
+            "over the tasks every method has. Top: total size per episode (the paper's "
+            "measure); bottom: size per step, the measure for tasks that terminate."))
     return out
 
 

@@ -124,7 +124,9 @@ def seeds_per_cell(results: Results, finals: pd.DataFrame) -> list[list[str]]:
 
 def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
                figures: list[FigureFile], notes: list[str], files: list[str],
-               settings: dict[str, str]) -> str:
+               settings: dict[str, str], summaries: list | None = None) -> str:
+    """`summaries`: (title, note, headers, rows, id) tables of single findings, such as the
+    claims table, shown before the method × task tables."""
     runs = results.runs_table
     n_complete = int((runs["status"] == "complete").sum())
     n_progress = int((runs["status"] == "in progress").sum())
@@ -167,6 +169,10 @@ def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
 
     # --- tables
     parts.append('<h2 id="tables">Tables</h2>')
+    for title, note, headers, rows, table_id in summaries or []:
+        parts += [f"<h3>{escape(title)}</h3>", f'<p class="note">{escape(note)}</p>',
+                  _table(headers, rows, f' id="{escape(table_id)}"') if rows else
+                  '<p class="warn">No data for this table.</p>']
     for kind in tables:
         parts.append(f"<h3>{escape(kind.title)}</h3>")
         parts += [f'<p class="note">{escape(n)}</p>' for n in kind.notes]

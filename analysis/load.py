@@ -36,7 +36,9 @@ import numpy as np
 import pandas as pd
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "length_mean", "cot_mean", "cot_se",
-                "bz2_bytes", "bz2_action_bytes")
+                "bz2_bytes", "bz2_action_bytes", "bz2_bytes_per_step", "bz2_action_bytes_per_step")
+# Added on 2026-12-16 (SPEC section 4); older eval.csv files lack them and still load.
+PER_STEP_COLUMNS = ("bz2_bytes_per_step", "bz2_action_bytes_per_step")
 TRAIN_COLUMNS = ("step", "critic_loss", "actor_loss", "kl", "nce", "alpha", "beta",
                  "entropy_coef", "sps")
 RUN_FILES = ("config.json", "eval.csv", "train.csv", "trajectories.npz")
@@ -57,6 +59,7 @@ class LoadError(ValueError):
 class CsvTable:
     frame: pd.DataFrame
     notes: list[str] = field(default_factory=list)
+    absent: list[str] = field(default_factory=list)  # known columns the header lacks
 
 
 @dataclass
@@ -198,9 +201,9 @@ def read_csv(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> C
         notes.append(f"{path.name}: dropped {len(bad)} malformed row(s) (line {shown})")
     frame = pd.DataFrame(np.array(rows, dtype=float).reshape(len(rows), len(header)),
                          columns=header)
-    for column in known:
-        if column not in frame.columns:
-            frame[column] = math.nan
+    absent = [c for c in known if c not in frame.columns]
+    for column in absent:
+        frame[column] = math.nan
     ordered = [c for c in known] + [c for c in header if c not in known]
     frame = frame[ordered]
     n_before = len(frame)
@@ -208,7 +211,7 @@ def read_csv(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> C
     if len(frame) < n_before:
         notes.append(f"{path.name}: {n_before - len(frame)} repeated step(s), kept the later row")
     frame = frame.sort_values("step", kind="stable").reset_index(drop=True)
-    return CsvTable(frame, notes)
+    return CsvTable(frame, notes, absent)
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -291,6 +294,9 @@ def load_run(root: Path, folder: Path) -> Run:
         raise LoadError("config.json without eval.csv (not started, or no evaluation yet)")
     evals = read_csv(eval_path, ("step", "return_mean"), EVAL_COLUMNS)
     notes = list(evals.notes)
+    if set(PER_STEP_COLUMNS) & set(evals.absent):
+        notes.append("eval.csv predates the per-step bzip2 columns; its per-step sizes are "
+                     "empty")
     if evals.frame.empty:
         raise LoadError("eval.csv has no complete evaluation row yet (in progress?)")
     train = None

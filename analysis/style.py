@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 # Paper order first (Table D2 lists CPRL, LZSAC, RPC, VIB), then the baseline and ablations.
-ALGO_ORDER = ("cprl", "lzsac", "rpc", "vib", "sac", "non_infonce", "non_cp")
+# Reference implementations (not methods of this harness) come last.
+# The method of this harness that each reference implements.
+REFERENCE_OF = {"sb3_sac": "sac"}
+ALGO_ORDER = ("cprl", "lzsac", "rpc", "vib", "sac", "non_infonce", "non_cp", "sb3_sac")
+# Runs of another implementation, shown for comparison (benchmarks/sb3_reference.py): drawn
+# dashed, marked in tables and left out of Table D2's bold rule and the claims.
+REFERENCE_ALGOS = ("sb3_sac",)
 DISPLAY = {
     "cprl": "CPRL",
     "sac": "SAC",
@@ -12,6 +18,7 @@ DISPLAY = {
     "lzsac": "LZSAC",
     "non_infonce": "Non-InfoNCE",
     "non_cp": "Non-CP",
+    "sb3_sac": "SB3 SAC (reference)",
 }
 # One colour per method, everywhere (colour-blind-friendly Tableau hues).
 COLORS = {
@@ -22,6 +29,7 @@ COLORS = {
     "sac": "#7f7f7f",
     "non_infonce": "#9467bd",
     "non_cp": "#8c564b",
+    "sb3_sac": "#000000",
 }
 _EXTRA_COLORS = ("#17becf", "#bcbd22", "#e377c2", "#393b79", "#637939", "#8c6d31")
 LINESTYLES = ("-", "--", ":", "-.")
@@ -31,6 +39,19 @@ PAPER_TASKS = ("Walker2d-v5", "Swimmer-v5", "Hopper-v5", "Ant-v5", "HalfCheetah-
 ABLATION_ALGOS = ("cprl", "non_infonce", "non_cp")
 # SPEC section 5's sweeps, in the paper's order; other sweeps follow alphabetically.
 SWEEP_ORDER = ("main", "ablation_components", "ablation_Im", "ablation_In", "lower_bounds")
+
+
+# Tasks whose episodes end on a fall (SPEC section 4): compare predictability per step there.
+TERMINATING_TASKS = ("Hopper", "Walker2d", "Ant", "Humanoid", "InvertedPendulum",
+                     "InvertedDoublePendulum")
+
+
+def is_terminating(env: str) -> bool:
+    return env.split("-v")[0] in TERMINATING_TASKS
+
+
+def is_reference(algo: str) -> bool:
+    return algo in REFERENCE_ALGOS
 
 
 def display_name(algo: str) -> str:

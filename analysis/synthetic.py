@@ -20,7 +20,7 @@ import numpy as np
 from analysis.load import EVAL_COLUMNS, TRAIN_COLUMNS
 
 LEVEL = {"cprl": 1.0, "rpc": 0.9, "vib": 0.85, "lzsac": 0.8, "sac": 0.75,
-         "non_infonce": 0.85, "non_cp": 0.7}
+         "non_infonce": 0.85, "non_cp": 0.7, "sb3_sac": 0.78}
 SCALE = {"Walker2d-v5": 5000.0, "Hopper-v5": 3000.0, "Swimmer-v5": 120.0, "Ant-v5": 5000.0,
          "HalfCheetah-v5": 12000.0, "Humanoid-v5": 6000.0, "InvertedPendulum-v5": 1000.0}
 MUJOCO_LOCOMOTION = set(SCALE) - {"InvertedPendulum-v5"}
@@ -58,8 +58,10 @@ def _csv_text(columns, rows) -> str:
 
 def write_run(folder: Path, algo: str, env: str, seed: int, steps: int = 20_000,
               eval_every: int = 2000, log_every: int = 500, upto: int | None = None,
-              episodes: int = 2, episode_len: int = 60, **overrides) -> Path:
-    """Write one run folder. `upto` < steps makes a run in progress (rows up to `upto`)."""
+              episodes: int = 2, episode_len: int = 60, old_format: bool = False,
+              **overrides) -> Path:
+    """Write one run folder. `upto` < steps makes a run in progress (rows up to `upto`).
+    `old_format`: eval.csv without the per-step bzip2 columns (files from before 2026-12-16)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     config = base_config(algo, env, seed, steps, eval_every=eval_every, log_every=log_every,
@@ -82,8 +84,14 @@ def write_run(folder: Path, algo: str, env: str, seed: int, steps: int = 20_000,
                      None if cot is None else round(cot, 4),
                      None if cot is None else round(0.05 * cot, 4),
                      None if bz2 is None else round(bz2, 1),
-                     None if bz2a is None else round(bz2a, 1)])
-    (folder / "eval.csv").write_text(_csv_text(EVAL_COLUMNS, rows))
+                     None if bz2a is None else round(bz2a, 1),
+                     None if bz2 is None else bz2 / 1000.0,
+                     None if bz2a is None else bz2a / 1000.0])
+    columns = EVAL_COLUMNS
+    if old_format:
+        columns = EVAL_COLUMNS[:8]
+        rows = [r[:8] for r in rows]
+    (folder / "eval.csv").write_text(_csv_text(columns, rows))
     has_kl = algo in ("cprl", "rpc", "vib", "non_infonce")
     has_nce = algo == "cprl"
     train_rows = []

@@ -16,7 +16,13 @@ import pandas as pd
 
 from analysis import stats
 from analysis.load import Results
-from analysis.style import algo_sort_key, method_label, sweep_sort_key, task_sort_key
+from analysis.style import (
+    algo_sort_key,
+    is_reference,
+    method_label,
+    sweep_sort_key,
+    task_sort_key,
+)
 
 DASH = "—"
 
@@ -43,7 +49,9 @@ def run_finals(results: Results, options: Options) -> pd.DataFrame:
                "grid": r.grid, "seed": r.seed, "status": r.status,
                "used": r.status == "complete" or options.include_incomplete}
         for name, column in (("final_return", "return_mean"), ("cot", "cot_mean"),
-                             ("bz2", "bz2_bytes"), ("bz2_action", "bz2_action_bytes")):
+                             ("bz2", "bz2_bytes"), ("bz2_action", "bz2_action_bytes"),
+                             ("bz2_per_step", "bz2_bytes_per_step"),
+                             ("bz2_action_per_step", "bz2_action_bytes_per_step")):
             value, n, fell_back = stats.final_score(
                 steps, r.evals[column].to_numpy(), r.total_steps, options.final_window,
                 end=None if r.status == "complete" else r.last_step)
@@ -53,7 +61,8 @@ def run_finals(results: Results, options: Options) -> pd.DataFrame:
                 row["window_fallback"] = fell_back
         rows.append(row)
     columns = ["run_id", "sweep", "algo", "env", "grid", "seed", "status", "used",
-               "final_return", "n_window_evals", "window_fallback", "cot", "bz2", "bz2_action"]
+               "final_return", "n_window_evals", "window_fallback", "cot", "bz2", "bz2_action",
+               "bz2_per_step", "bz2_action_per_step"]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -171,7 +180,11 @@ def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
                 mean, se, n = stats.mean_se(x)
                 column.append({"algo": algo, "grid": grid, "env": env, "mean": mean,
                                "se": se, "n": n, "seeds": " ".join(map(str, seeds))})
-            bold = stats.bold_mask([c["mean"] for c in column], [c["se"] for c in column])
+            # The bold rule compares this harness's methods; a reference run takes no part.
+            ours = [i for i, c in enumerate(column) if not is_reference(c["algo"])]
+            bold = np.zeros(len(column), dtype=bool)
+            bold[ours] = stats.bold_mask([column[i]["mean"] for i in ours],
+                                         [column[i]["se"] for i in ours])
             for i, record in enumerate(column):
                 record["bold"] = bool(bold[i])
                 cells[(i, env)] = (Cell(mean_se_text(record["mean"], record["se"],
@@ -182,8 +195,12 @@ def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
         long.insert(0, "sweep", sweep)
         sections.append(Table("d2_return", "Final return (mean ± SE over seeds)", sweep,
                               tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
+    notes = [_window_note(options)]
+    if finals["algo"].map(is_reference).any():
+        notes.append("Rows marked (reference) are another implementation, shown for comparison "
+                     "and left out of the bold rule.")
     return TableKind("table_d2_return", "Table D2: final return, mean ± SE over seeds",
-                     "Table D2", sections, [_window_note(options)])
+                     "Table D2", sections, notes)
 
 
 def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
@@ -287,17 +304,24 @@ def cot_table(finals: pd.DataFrame, options: Options) -> TableKind:
                         False, "CoT")
 
 
-def bz2_table(finals: pd.DataFrame, options: Options, actions_only: bool = False
-              ) -> TableKind:
+def bz2_table(finals: pd.DataFrame, options: Options, actions_only: bool = False,
+              per_step: bool = False) -> TableKind:
     """Normalized bzip2 size per method × task (Fig. D5): the seeds' mean of each run's
-    final-window mean size, divided (with its SE) by the largest method mean of the task."""
-    if actions_only:
-        return _value_table(finals, options, "bz2_action", "d5_bz2_actions",
-                            "Normalized bzip2 size, actions only (largest method = 1)",
-                            "Fig. D5", True, "bzip2")
-    return _value_table(finals, options, "bz2", "d5_bz2",
-                        "Normalized bzip2 size, states + actions (largest method = 1)",
-                        "Fig. D5", True, "bzip2")
+    final-window mean size, divided (with its SE) by the largest method mean of the task.
+
+    `per_step`: each episode's size / its length T (SPEC section 4), the measure for any
+    predictability comparison on a task that terminates, where the total follows T."""
+    value = ("bz2_action" if actions_only else "bz2") + ("_per_step" if per_step else "")
+    kind = "d5_bz2" + ("_actions" if actions_only else "") + ("_per_step" if per_step else "")
+    what = "actions only" if actions_only else "states + actions"
+    title = (f"Normalized bzip2 size per step, {what} (largest method = 1)" if per_step
+             else f"Normalized bzip2 size, {what} (largest method = 1)")
+    table = _value_table(finals, options, value, kind, title, "Fig. D5", True, "bzip2")
+    table.notes.append("Per step: the mean over episodes of size / T, so a short episode does "
+                       "not look compressible; compare terminating tasks by these." if per_step
+                       else "Total size per episode, as the paper's Fig. D5; on a task that "
+                       "terminates it grows with the episode length (see the per-step table).")
+    return table
 
 
 def _window_note(options: Options) -> str:
@@ -318,7 +342,9 @@ def _missing_notes(rows, tasks, frame: pd.DataFrame) -> list[str]:
 def build_tables(finals: pd.DataFrame, options: Options) -> list[TableKind]:
     return [return_table(finals, options), iqm_table(finals, options),
             cot_table(finals, options), bz2_table(finals, options),
-            bz2_table(finals, options, actions_only=True)]
+            bz2_table(finals, options, actions_only=True),
+            bz2_table(finals, options, per_step=True),
+            bz2_table(finals, options, actions_only=True, per_step=True)]
 
 
 # ----------------------------------------------------------------------------- rendering

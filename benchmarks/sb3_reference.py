@@ -180,14 +180,14 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(partial, ignore_errors=True)
         start = time.perf_counter()
         train_one(env_id, seed, args.steps, partial, args)
-        record = json.loads((partial / "config.json").read_text())
-        record["wall_s"] = round(time.perf_counter() - start, 1)
-        (partial / "config.json").write_text(json.dumps(record, indent=2) + "\n")
+        # Not in config.json: it differs between seeds and would read as a grid key.
+        (partial / "timing.json").write_text(json.dumps(
+            {"wall_s": round(time.perf_counter() - start, 1), "threads": args.threads}) + "\n")
         partial.rename(final)
         return 0
 
-    from cprl.envs import check_env_id
     from cprl.config import ConfigError
+    from cprl.envs import check_env_id
 
     for env_id in args.envs:
         try:

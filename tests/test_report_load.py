@@ -17,7 +17,7 @@ HEADER = ",".join(load.EVAL_COLUMNS) + "\n"
 
 
 def _eval_row(step, ret):
-    return f"{step},{ret},1.0,1000.0,,,,\n"
+    return f"{step},{ret},1.0,1000.0" + "," * (len(load.EVAL_COLUMNS) - 4) + "\n"
 
 
 def test_finds_runs_at_any_depth_and_names_sweeps(tmp_path):

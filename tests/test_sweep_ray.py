@@ -164,6 +164,9 @@ def test_tiny_sweep_local_ray(tmp_path):
         assert config["seed"] == seed and config["threads"] == 1 and "sweep" not in config
         rec = record(run)
         assert rec["status"] == "finished" and rec["attempts"][0]["node_ip"] == "127.0.0.1"
+        # The trial runs at the priority of the command that started it (Ray's default adds
+        # 15 to its workers' niceness).
+        assert rec["attempts"][0]["niceness"] == os.nice(0)
     assert (root / ".ray").is_dir() and (root / "sweep.yaml").exists()
     assert "2 trials: 2 finished" in proc.stdout
     assert "steps/s" in proc.stderr  # the live view

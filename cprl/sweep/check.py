@@ -4,13 +4,18 @@ It re-expands the sweep from the folder's own copy of its file (`sweep.yaml`) an
 every trial and every seed's run folder:
 
 - trial.json says finished (a search trial that ASHA stopped early may say stopped);
-- the train checkpoint exists;
+- the train checkpoint exists, or the trial is finished: results shipped in a repository
+  leave their checkpoints out (a note says so; trial.json and eval.csv prove completion);
 - config.json is readable and names the trial's algo, env, seed and steps;
 - eval.csv has the SPEC header and exactly one row per evaluation step
   (eval_every, 2 eval_every, ..., steps): nothing lost, nothing written twice;
 - train.csv has the SPEC header, strictly increasing steps, and ends at `steps`
   (when training updates started at all);
 - trajectories.npz loads and holds the last evaluation's reset seeds.
+
+Folders of reference runs (config.json `"reference": true`, written by
+benchmarks/sb3_reference.py) are not sweep trials: they are named as such and their files are
+checked against their own config.json.
 
 Exit status 0 when all is well, 1 when anything is missing (each problem on its own line),
 2 when the folder is not a sweep folder.
@@ -103,8 +108,26 @@ def check_run(run_dir: Path, algo: str, env: str, seed: int, steps: int,
     return problems
 
 
-def check_sweep(sweep_dir: Path) -> tuple[list[str], int, int]:
-    """(problems, trials checked, runs checked)."""
+def reference_runs(sweep_dir: Path) -> list[tuple[Path, dict]]:
+    """Run folders of reference implementations beside the trials (config "reference")."""
+    out = []
+    for child in sorted(sweep_dir.iterdir()):
+        path = child / "config.json"
+        if child.is_dir() and not child.name.startswith(".") and path.is_file():
+            try:
+                config = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if config.get("reference") is True:
+                out.append((child, config))
+    return out
+
+
+def check_sweep(sweep_dir: Path, notes: list[str] | None = None
+                ) -> tuple[list[str], int, int]:
+    """(problems, trials checked, runs checked); `notes` collects what is fine but worth
+    saying (reference runs, checkpoints left out of shipped results)."""
+    notes = [] if notes is None else notes
     from cprl.sweep import spec
     from cprl.sweep.progress import scan
     from cprl.sweep.trainable import read_record
@@ -130,10 +153,21 @@ def check_sweep(sweep_dir: Path) -> tuple[list[str], int, int]:
             elif record.get("status") != "finished":
                 problems.append(f"{trial.name}: status {record.get('status')!r}, not finished")
             if not (trial_dir / "checkpoint" / "state.pt").exists():
-                problems.append(f"{trial_dir / 'checkpoint' / 'state.pt'}: missing")
+                if record is not None and record.get("status") == "finished":
+                    notes.append(f"{trial.name}: finished, checkpoint not present "
+                                 "(shipped without it)")
+                else:
+                    problems.append(f"{trial_dir / 'checkpoint' / 'state.pt'}: missing")
             for run_dir, seed in zip(trial.run_dirs(sweep.sweep_dir), trial.seeds, strict=True):
                 problems += check_run(run_dir, trial.algo, trial.env, seed, sweep.steps)
                 n_runs += 1
+        for run_dir, config in reference_runs(sweep.sweep_dir):
+            found = check_run(run_dir, config.get("algo"), config.get("env"),
+                              config.get("seed"), config.get("steps"))
+            problems += found
+            notes.append(f"{run_dir.name}: reference run ({config.get('algo')}), not a sweep "
+                         f"trial; " + ("its files are complete" if not found else
+                                       "its files have problems (above)"))
         return problems, len(trials), n_runs
     found = scan(sweep.sweep_dir)
     s = sweep.search
@@ -160,12 +194,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     status = 0
     for folder in args.sweep_dir:
+        notes: list[str] = []
         try:
-            problems, n_trials, n_runs = check_sweep(Path(folder))
+            problems, n_trials, n_runs = check_sweep(Path(folder), notes)
         except Exception as err:  # noqa: BLE001 - a bad folder is one line, exit 2
             print(f"check: error: {' '.join(str(err).split())}", file=sys.stderr)
             status = max(status, 2)
             continue
+        for note in notes:
+            print(f"check: note: {note}")
         for problem in problems:
             print(f"check: {problem}", file=sys.stderr)
         if problems:

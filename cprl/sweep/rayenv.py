@@ -15,6 +15,10 @@ def quiet_ray_env(local: bool) -> None:
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    # The raylet adds 15 to its workers' niceness by default, so a trial starves beside any
+    # ordinary process (a test, another run): seen on 2 cores, a trial got about 22% of a core
+    # beside one nice-0 process. Trials are the work: run them at the driver's own priority.
+    os.environ.setdefault("RAY_worker_niceness", "0")
     if local:
         # A laptop sweep talks to itself only: every Ray server binds to 127.0.0.1 and Ray does
         # not look for an outward address (on Linux this is Ray's "no cluster" switch).

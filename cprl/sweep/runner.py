@@ -71,11 +71,19 @@ def is_done(sweep: Sweep, trial: Trial) -> bool:
                for d in trial.run_dirs(sweep.sweep_dir))
 
 
+def _is_reference_run(folder: Path) -> bool:
+    try:
+        return json.loads((folder / "config.json").read_text()).get("reference") is True
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def discard(sweep_dir: Path) -> int:
     """--restart: remove the sweep's trial folders and Ray state. Returns how many folders.
 
     Only what the sweep writes is removed: `.ray/`, `.groups/`, `.orphans/`, sweep.json,
-    sweep.yaml, and every folder holding a run (config.json, trial.json or checkpoint/)."""
+    sweep.yaml, and every folder holding a run (config.json, trial.json or checkpoint/),
+    except reference runs (config.json `"reference": true`), which the sweep did not write."""
     if not sweep_dir.is_dir():
         return 0
     removed = 0
@@ -83,6 +91,8 @@ def discard(sweep_dir: Path) -> int:
         if child.name in (RAY_DIR, GROUPS_DIR, ORPHANS_DIR) and child.is_dir():
             shutil.rmtree(child)
             removed += 1
+        elif child.is_dir() and _is_reference_run(child):
+            continue  # benchmarks/sb3_reference.py's runs beside the trials are not the sweep's
         elif child.is_dir() and any((child / n).exists() for n in
                                     ("config.json", TRIAL_FILE, "checkpoint", LOCK_FILE)):
             shutil.rmtree(child)

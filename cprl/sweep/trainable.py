@@ -299,7 +299,7 @@ class TrialRun:
         except Exception:  # noqa: BLE001 - outside Ray (unit tests)
             node_id, node_ip = None, None
         self.attempt = {"attempt": len(attempts) + 1, "node_id": node_id, "node_ip": node_ip,
-                        "host": socket.gethostname(), "pid": os.getpid(),
+                        "host": socket.gethostname(), "pid": os.getpid(), "niceness": os.nice(0),
                         "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "first_eval_step": None,
                         "outcome": "running"}
         attempts.append(self.attempt)
