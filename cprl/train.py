@@ -144,9 +144,13 @@ def evaluate(agent, envs, scale: ActionScale, cfg: Config, step: int,
             for i, env in enumerate(envs):
                 if done[i]:
                     continue
-                env_action = scale.to_env(policy_actions[i])
+                # The env steps with exactly the float32 action that trajectories.npz
+                # stores, so a stored episode replays bit for bit (cprl-render checks it).
+                # Bounds other than +-1 (Humanoid's +-0.4) make to_env's float64 result
+                # differ from its float32 rounding, and the replay would drift from step 1.
+                env_action = scale.to_env(policy_actions[i]).astype(np.float32)
                 states[i].append(np.asarray(obs[i], dtype=np.float32))
-                actions[i].append(env_action.astype(np.float32))
+                actions[i].append(env_action)
                 o, r, terminated, truncated, info = env.step(env_action)
                 rewards[i].append(float(r))
                 energy[i] += info.get("energy", 0.0)

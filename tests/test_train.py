@@ -121,6 +121,26 @@ def test_trajectories_replay_to_the_logged_energy_distance_and_bzip2(tmp_path):
         assert row["cot_mean"] == ""
 
 
+def test_stored_actions_are_the_ones_the_env_stepped(tmp_path):
+    """Humanoid's action bounds are +-0.4, so the policy's action mapped onto them is not a
+    float32 number; the env must step the float32 action trajectories.npz stores, or a
+    replay drifts from the first step (its control cost already differs)."""
+    out = tmp_path / "humanoid"
+    assert train_main(["--algo", "sac", "--env", "Humanoid-v5", "--steps", "200", "--out",
+                       str(out), "--quiet", *sets({**TINY, "buffer_size": 1000})]) == 0
+    npz = np.load(out / "trajectories.npz")
+    env = make_env("Humanoid-v5")
+    for i, seed in enumerate(npz["seeds"]):
+        obs, _ = env.reset(seed=int(seed))
+        states, rewards = [], []
+        for action in npz[f"ep{i}_actions"]:
+            states.append(obs.astype(np.float32))
+            obs, reward, _, _, _ = env.step(action)
+            rewards.append(reward)
+        np.testing.assert_array_equal(np.stack(states), npz[f"ep{i}_states"])
+        np.testing.assert_array_equal(rewards, npz[f"ep{i}_rewards"])
+
+
 # ----- resume -----
 
 def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
