@@ -1,0 +1,100 @@
+"""Shared test helpers: headless rendering (cprl-render, the report's gaits) and run folders
+whose trajectories.npz comes from a real env rollout, in the trainer's exact format."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before any test module imports mujoco
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+@functools.lru_cache(maxsize=1)
+def rendering_problem() -> str | None:
+    """None when an off-screen MuJoCo renderer can be made here, else why not."""
+    import mujoco
+
+    from cprl import render as rd
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><geom size='.1'/></body></worldbody></mujoco>")
+    try:
+        with rd.Renderer(model, 16, 16) as renderer:
+            renderer.draw()
+    except rd.RenderUnavailable as err:
+        return str(err)
+    return None
+
+
+@pytest.fixture
+def needs_rendering():
+    """Skip when off-screen rendering is unavailable, unless CI is set (then fail)."""
+    problem = rendering_problem()
+    if problem is not None:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is set but {problem}: run .ci/install_render.sh")
+        pytest.skip(f"{problem} (run .ci/install_render.sh); CI unset, so skipping")
+
+
+def write_rollout_run(folder: Path, env_id: str, algo: str, seed: int = 0,
+                      episodes: int = 3, amp: float = 0.5, period: float = 15.0,
+                      steps: int = 1000) -> Path:
+    """A complete run folder (config.json, eval.csv, trajectories.npz) whose episodes are
+    real rollouts of an open-loop periodic policy a_t = amp·sin(2πt/period + j) in
+    `cprl.envs.make_env(env_id)`, stored exactly as the trainer stores them. Episode i
+    resets with seed 1000·seed + i; its amplitude grows a little with i, so the episodes'
+    returns differ."""
+    from cprl.envs import make_env
+    from cprl.logger import EVAL_COLUMNS
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    env = make_env(env_id)
+    dim = env.action_space.shape[0]
+    arrays: dict = {"seeds": [], "energy": [], "distance": []}
+    returns, lengths = [], []
+    for i in range(episodes):
+        reset_seed = 1000 * seed + i
+        obs, info = env.reset(seed=reset_seed)
+        x0, energy, states, actions, rewards, t = info["x_root"], 0.0, [], [], [], 0
+        while True:
+            a = ((amp * (1 + 0.1 * i)) * np.sin(2 * np.pi * t / period + np.arange(dim))
+                 ).astype(np.float32)
+            states.append(np.asarray(obs, dtype=np.float32))
+            actions.append(a)
+            obs, reward, terminated, truncated, info = env.step(a)
+            rewards.append(float(reward))
+            energy += info["energy"]
+            t += 1
+            if terminated or truncated:
+                break
+        arrays["seeds"].append(reset_seed)
+        arrays["energy"].append(energy)
+        arrays["distance"].append(info["x_root"] - x0)
+        arrays[f"ep{i}_states"] = np.stack(states)
+        arrays[f"ep{i}_actions"] = np.stack(actions)
+        arrays[f"ep{i}_rewards"] = np.asarray(rewards, dtype=np.float64)
+        returns.append(sum(rewards))
+        lengths.append(len(rewards))
+    env.close()
+    for key, dtype in (("seeds", np.int64), ("energy", np.float64), ("distance", np.float64)):
+        arrays[key] = np.asarray(arrays[key], dtype=dtype)
+    np.savez(folder / "trajectories.npz", **arrays)
+    config = {"algo": algo, "env": env_id, "seed": seed, "steps": steps,
+              "eval_every": steps, "eval_episodes": episodes, "seeds": []}
+    (folder / "config.json").write_text(json.dumps(config, indent=2))
+    with open(folder / "eval.csv", "w", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(EVAL_COLUMNS)
+        writer.writerow([steps, float(np.mean(returns)), float(np.std(returns)),
+                         float(np.mean(lengths))] + [""] * (len(EVAL_COLUMNS) - 4))
+    return folder
+
+
+@pytest.fixture
+def rollout_run():
+    return write_rollout_run
