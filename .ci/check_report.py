@@ -1,4 +1,5 @@
-"""CI: check what `cprl-report` wrote for the micro-sweep (every algo, InvertedPendulum-v5)."""
+"""CI: check what `cprl-report` wrote for the micro-sweep (every algo, InvertedPendulum-v5),
+gait animation and strips included."""
 
 import csv
 import re
@@ -30,6 +31,12 @@ def main(report: Path) -> int:
     for stem in ("fig_d2_", "fig_d5_", "fig_d6_", "fig_d8_"):
         if not any(name.startswith(stem) for name in figures):
             problems.append(f"no {stem}*.png figure")
+    # the gait animation of InvertedPendulum-v5 (a MuJoCo task) and a strip per algo
+    if html.count('<img class="gait-animation"') != 1:
+        problems.append("report.html does not hold exactly one gait animation")
+    for algo in ALGOS:
+        if not any(n.startswith("fig_gait_") and n.endswith(f"_{algo}.png") for n in figures):
+            problems.append(f"no gait strip fig_gait_*_{algo}.png")
     for png in (report / "figures").glob("*.png"):
         if not png.with_suffix(".pdf").exists():
             problems.append(f"{png.name} has no PDF twin")

@@ -19,6 +19,7 @@ import pandas as pd
 
 from analysis import figures as figs
 from analysis import tables as tabs
+from analysis import video
 from analysis.html import build_html
 from analysis.load import load_results
 
@@ -79,13 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Fig. D4 episode of the last evaluation (default 0)")
     p.add_argument("--d4-steps", type=_positive(int), default=200,
                    help="Fig. D4 control steps shown (default 200)")
+    p.add_argument("--no-video", action="store_true",
+                   help="skip the gait animations and strips (no MuJoCo rendering)")
     p.add_argument("--strict", action="store_true",
                    help="stop on the first figure or table that fails instead of noting it")
     return p
 
 
-def _build(args, results, work: Path) -> tuple[list[str], int]:
-    """Write the whole report into `work`; return (notes, number of figures)."""
+def _build(args, results, work: Path, previous: Path | None = None) -> tuple[list[str], int]:
+    """Write the whole report into `work`; return (notes, number of figures). `previous`:
+    the report folder being replaced, whose rendered gait clips are reused."""
     options = tabs.Options(final_window=args.final_window,
                            include_incomplete=args.include_incomplete,
                            bootstrap_reps=args.bootstrap_reps,
@@ -141,6 +145,15 @@ def _build(args, results, work: Path) -> tuple[list[str], int]:
             made += result.figures
             notes += result.notes
 
+    gaits = None  # the Gaits section (analysis/video.py)
+    if args.no_video:
+        notes.append("Gait animations and strips skipped (--no-video)")
+    else:
+        gaits = guarded("Gait animations",
+                        lambda: video.build_gaits(results, finals, fig_dir, previous))
+        if gaits is not None:
+            notes += gaits.notes
+
     data_dir.mkdir(parents=True, exist_ok=True)
     results.runs_table.to_csv(data_dir / "runs.csv", index=False)
     finals.to_csv(data_dir / "final_scores.csv", index=False)
@@ -158,8 +171,13 @@ def _build(args, results, work: Path) -> tuple[list[str], int]:
                     + (",".join(map(str, args.d4_actuators)) if args.d4_actuators
                        else "first three")),
     }
-    page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings)
+    settings["gait animations"] = ("off (--no-video)" if args.no_video else
+                                   video.describe(video.GaitOptions()))
+    page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings,
+                      gaits_html=gaits.html if gaits is not None else "")
     (work / "report.html").write_text(page, encoding="utf-8")
+    if gaits is not None:
+        gaits.save_cache(work)
     return notes, len(made)
 
 
@@ -213,7 +231,7 @@ def run(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".cprl-report-", dir=out.parent))
     try:
-        notes, n_figures = _build(args, results, work)
+        notes, n_figures = _build(args, results, work, previous=out)
         _replace(work, out)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)

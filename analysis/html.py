@@ -2,8 +2,8 @@
 
 The page ends with a small inline script that, once the page has loaded, marks the root
 element with `data-images-status="all-decoded"` when every <img> is complete, has a natural
-size and draws an opaque last pixel row (else "broken"), plus the counts; the browser test
-reads those marks.
+size and draws an opaque last pixel row (else "broken"), plus the counts (the gait
+animations, animated WebP, separately too); the browser test reads those marks.
 """
 
 from __future__ import annotations
@@ -56,12 +56,16 @@ window.addEventListener('load', function () {
   // synchronous on purpose: drawImage decodes on the spot, so the marks are set before
   // the load event returns (headless --dump-dom reads them right after)
   var imgs = Array.prototype.slice.call(document.images);
-  var n = imgs.filter(function (im) {
+  var decoded = function (im) {
     return im.complete && im.naturalWidth > 0 && im.naturalHeight > 0 && lastRowOpaque(im);
-  }).length;
+  };
+  var n = imgs.filter(decoded).length;
+  var anims = imgs.filter(function (im) { return im.classList.contains('gait-animation'); });
   var root = document.documentElement;
   root.setAttribute('data-images-total', String(imgs.length));
   root.setAttribute('data-images-decoded', String(n));
+  root.setAttribute('data-animations-total', String(anims.length));
+  root.setAttribute('data-animations-decoded', String(anims.filter(decoded).length));
   root.setAttribute('data-images-status', n === imgs.length ? 'all-decoded' : 'broken');
   var mark = document.getElementById('image-status');
   if (mark) { mark.textContent = n + ' of ' + imgs.length + ' figures decoded'; }
@@ -124,7 +128,7 @@ def seeds_per_cell(results: Results, finals: pd.DataFrame) -> list[list[str]]:
 
 def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
                figures: list[FigureFile], notes: list[str], files: list[str],
-               settings: dict[str, str]) -> str:
+               settings: dict[str, str], gaits_html: str = "") -> str:
     runs = results.runs_table
     n_complete = int((runs["status"] == "complete").sum())
     n_progress = int((runs["status"] == "in progress").sum())
@@ -188,6 +192,10 @@ def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
                   f"<figcaption><b>{escape(f.item)}.</b> {escape(f.caption)} "
                   f"(<code>figures/{escape(f.name)}.png</code>, <code>.pdf</code>)"
                   "</figcaption>", "</figure>"]
+
+    # --- gait animations and strips (analysis/video.py), already HTML
+    if gaits_html:
+        parts.append(gaits_html)
 
     # --- files
     parts += ['<h2 id="files">Files written</h2>', "<ul>"]

@@ -1,12 +1,14 @@
 """report.html opened from disk in a real headless Chromium: every figure decodes and every
-table is there. Install the browser with `.ci/install_browser.sh` (Debian's `chromium`).
+table is there, and the gait animation (an animated WebP data URI) decodes. Install the
+browser with `.ci/install_browser.sh` (Debian's `chromium`).
 
 Skips only when chromium is missing and the CI variable is unset; under CI it must run.
-The screenshot is kept as test-artifacts/report.png (gitignored).
+The screenshots are kept as test-artifacts/report.png and report_gaits.png (gitignored).
 """
 
 from __future__ import annotations
 
+import base64
 import os
 import re
 import shutil
@@ -15,7 +17,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+import imageio.v3 as iio
 import pytest
+from conftest import write_rollout_run
 
 from analysis import cli
 from analysis.synthetic import write_run
@@ -100,6 +104,37 @@ def test_report_html_in_headless_chromium(report):
                           "--window-size=1400,3000", url)
     assert result.returncode == 0, result.stderr[-2000:]
     assert shot.is_file() and shot.stat().st_size > 10_000
+
+
+def test_gait_animation_decodes_in_headless_chromium(tmp_path, needs_rendering):
+    """Real rollouts (tests/conftest.py) give the report a gait animation: Chromium decodes
+    it, and its frames are all there."""
+    browser = _chromium()
+    root = tmp_path / "results"
+    write_rollout_run(root / "walk" / "cprl_s0", "Hopper-v5", "cprl", 0, amp=0.4, period=25)
+    write_rollout_run(root / "walk" / "sac_s0", "Hopper-v5", "sac", 0, amp=0.6, period=15)
+    assert cli.main([str(root), "--strict", "--bootstrap-reps", "200"]) == 0
+    report = root / "report" / "report.html"
+    page = report.read_text()
+    tags = re.findall(r'<img class="gait-animation" data-frames="(\d+)"[^>]*'
+                      r'src="data:image/webp;base64,([^"]+)"', page)
+    assert len(tags) == 1
+    frames = iio.imread(base64.b64decode(tags[0][1]), index=..., extension=".webp",
+                        plugin="pillow")
+    assert len(frames) == int(tags[0][0]) > 1
+    dom = _run_browser(browser, "--virtual-time-budget=5000", "--dump-dom",
+                       report.resolve().as_uri())
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    html = dom.stdout
+    assert 'data-animations-total="1"' in html and 'data-animations-decoded="1"' in html
+    assert re.search(r'data-images-status="all-decoded"', html), dom.stderr[-2000:]
+    n_img = page.count("<img")
+    assert f'data-images-total="{n_img}"' in html and f'data-images-decoded="{n_img}"' in html
+    ARTIFACTS.mkdir(exist_ok=True)
+    shot = ARTIFACTS / "report_gaits.png"
+    result = _run_browser(browser, "--virtual-time-budget=3000", f"--screenshot={shot}",
+                          "--window-size=1400,1200", report.resolve().as_uri() + "#gaits")
+    assert result.returncode == 0, result.stderr[-2000:]
 
 
 def test_missing_browser_fails_under_ci_and_skips_otherwise(monkeypatch):
