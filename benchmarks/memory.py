@@ -21,9 +21,8 @@ import numpy as np
 import torch
 
 from cprl.buffer import ReplayBuffer
-from cprl.config import make_config
 from cprl.envs import make_env
-from cprl.registry import get
+from cprl.registry import get, make_config
 from cprl.rng import SeedStreams
 from cprl.train import write_checkpoint
 

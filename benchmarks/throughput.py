@@ -25,7 +25,7 @@ from pathlib import Path
 
 
 def worker_ours(args) -> dict:
-    from cprl.config import make_config
+    from cprl.registry import make_config
     from cprl.train import train
 
     overrides = {"learning_starts": args.warmup, "log_every": args.steps, "eval_every":

@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from cprl.config import ConfigError, make_config, parse_set_args
+from cprl.config import parse_set_args
+from cprl.errors import ConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.out:
         return fail("--out: required (the run folder)")
     try:
+        from cprl.registry import make_config
+
         overrides = parse_set_args(args.set)
         cfg = make_config(args.algo, args.env, args.seed, args.steps, overrides)
     except ConfigError as err:

@@ -1,86 +1,188 @@
-"""The run configuration: every key, its default and its source, validated in one place.
+"""The run configuration: every key, its default, its type and its bounds, in one pydantic model.
 
-`config.json` holds exactly these fields. `--set key=value` and the sweep files use the same
-names. Defaults follow paper Table D1 and SPEC section 3.
+`config.json` holds exactly the fields of `Config`, in this order. `--set key=value` strings,
+the sweep files' `config`, `grid` and `search` values, and config.json all go through this one
+model. Defaults follow paper Table D1 and SPEC section 3.
+
+How a value is read (`Config._read`, one rule per field type):
+
+- int: ints, integral floats and numeric strings such as '1e6' or '1_000_000' (YAML reads 1e6
+  as a string); never a bool.
+- float: ints, floats and numeric strings; never a bool.
+- bool: true or false, and the words true/yes/on/1, false/no/off/0.
+- str: stripped of surrounding blanks.
+- float | None: also None, and the words none, null and the empty string.
+- list[int]: a list of ints, or the text "0,1,2" / "[0,1,2]".
+
+The words (and the list text) are for `--set` strings, config.json and Python callers. YAML
+sweep values carry their own type and are validated with `typed=True`: there a string is never
+read as a bool, as None or as a list.
+
+Bad input raises `ConfigError(field, message)`, one line naming the field. This module is the
+bottom layer: it knows nothing of the registry, so the check that `algo` names a registered
+method lives in `cprl.registry.make_config`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
-from dataclasses import dataclass, field, fields
-from typing import Any
+import types
+import typing
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from cprl.errors import ConfigError
+
+__all__ = ["KEYS", "RUN_KEYS", "FIELD_TYPES", "Config", "ConfigError", "coerce_value",
+           "config_from_dict", "make_config", "parse_float", "parse_int", "parse_set_args"]
 
 
-class ConfigError(ValueError):
-    """A bad config value. `str(err)` is one line that names the field."""
+@dataclass(frozen=True)
+class Says:
+    """Field metadata: what a violated bound of the field tells the user. `{value}` is the
+    value given. `finite`: the message also covers a NaN or infinite value (otherwise that
+    gets "must be finite")."""
 
-    def __init__(self, field_name: str, message: str):
-        self.field = field_name
-        super().__init__(f"{field_name}: {message}")
+    text: str
+    finite: bool = True
 
 
-@dataclass
-class Config:
+_POSITIVE_FINITE = Says("must be a positive finite number, got {value}")
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False), _POSITIVE_FINITE]
+
+
+class Config(BaseModel):
+    """Every key of a run. Construct with `Config.from_values` (or `make_config`) to get a
+    `ConfigError` for bad input; `Config(**values)` raises pydantic's ValidationError."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, protected_namespaces=())
+
     # --- the run ---
     algo: str = "cprl"
     env: str = "Hopper-v5"
-    seed: int = 0
-    steps: int = 1_000_000
+    seed: int = Field(0, ge=0)
+    steps: int = Field(1_000_000, gt=0)
     # Seeds trained in one process (seed-vectorized). Empty: just `seed`.
-    seeds: list[int] = field(default_factory=list)
+    seeds: Annotated[list[Annotated[int, Field(ge=0)]],
+                     Says("must all be >= 0, got {value}")] = Field(default_factory=list)
 
     # --- Algorithm C1 / Table D1 ---
-    learning_starts: int = 10_000  # uniform-random steps before updates start
-    batch_size: int = 256
-    buffer_size: int = 1_000_000
-    gamma: float = 0.99
-    tau: float = 0.005  # target EMA, every step (Eq. C6)
-    reward_scale: float = 0.1
-    updates_per_step: int = 1
-    critic_lr: float = 3e-4
-    actor_lr: float = 3e-4  # policy, and encoder/model/score (one loss, Eq. C5)
-    temperature_lr: float = 3e-4
-    dual_lr: float = 3e-4  # alpha, beta, lambda (Eq. C7-C8)
-    hidden_size: int = 256
-    init_temperature: float = 1.0
+    learning_starts: int = Field(10_000, ge=0)  # uniform-random steps before updates start
+    batch_size: Annotated[int, Says("must be >= 2 (InfoNCE needs negatives), got {value}")
+                          ] = Field(256, ge=2)
+    buffer_size: int = Field(1_000_000, gt=0)
+    gamma: Annotated[float, Says("must lie in [0, 1), got {value}")
+                     ] = Field(0.99, ge=0, lt=1, allow_inf_nan=False)
+    tau: Annotated[float, Says("must lie in (0, 1], got {value}")  # target EMA (Eq. C6)
+                   ] = Field(0.005, gt=0, le=1, allow_inf_nan=False)
+    reward_scale: PositiveFloat = 0.1
+    updates_per_step: int = Field(1, gt=0)
+    critic_lr: PositiveFloat = 3e-4
+    actor_lr: PositiveFloat = 3e-4  # policy, and encoder/model/score (one loss, Eq. C5)
+    temperature_lr: PositiveFloat = 3e-4
+    dual_lr: PositiveFloat = 3e-4  # alpha, beta, lambda (Eq. C7-C8)
+    hidden_size: int = Field(256, gt=0)
+    init_temperature: PositiveFloat = 1.0
     target_entropy: float | None = None  # None: -dim(A)
     log_std_min: float = -5.0
-    log_std_max: float = 2.0
+    log_std_max: float = 2.0  # > log_std_min (model rule)
 
     # --- representation (CPRL and the encoder baselines) ---
-    latent_dim: int = 10
-    mean_bound: float = 30.0  # mean = bound * tanh(m / bound)
-    std_min: float = 0.1
-    std_max: float = 10.0
+    latent_dim: int = Field(10, gt=0)
+    mean_bound: PositiveFloat = 30.0  # mean = bound * tanh(m / bound)
+    std_min: PositiveFloat = 0.1
+    std_max: float = 10.0  # > std_min (model rule)
     model_input_grad: bool = False  # gradient into the encoder through the model's input z_t
 
     # --- constraints and duals ---
-    I_m: float = -1.4  # NCE >= I_m (Table D1's -0.14 read as -1.4)
-    I_n: float = -5.0  # -KL >= I_n  (Table D1's 5.0 read as -5.0)
-    kl_constraint: float = 1.0  # rpc / vib: KL <= c nats
+    # The bounds' signs make some constraints impossible: NCE <= 0, so NCE >= I_m needs
+    # I_m < 0 (NCE = 0 needs infinite logits); KL >= 0, so -KL >= I_n needs I_n <= 0.
+    I_m: Annotated[float, Says("NCE <= 0 always, so NCE >= I_m needs I_m < 0; got {value}",
+                               finite=False)
+                   ] = Field(-1.4, lt=0, allow_inf_nan=False)  # Table D1's -0.14 read as -1.4
+    I_n: Annotated[float, Says("KL >= 0 always, so -KL >= I_n needs I_n <= 0; got {value}",
+                               finite=False)
+                   ] = Field(-5.0, le=0, allow_inf_nan=False)  # Table D1's 5.0 read as -5.0
+    kl_constraint: Annotated[float, Says("KL >= 0 always, so KL <= c needs c >= 0; got {value}",
+                                         finite=False)
+                             ] = Field(1.0, ge=0, allow_inf_nan=False)  # rpc / vib: KL <= c
+    # 0 < dual_min <= dual_init <= dual_max (model rule)
     dual_init: float = 1e-6
     dual_min: float = 1e-6
     dual_max: float = 1e6
 
     # --- lzsac ---
-    lz_quantization: float = 100.0
-    lz_window_min: int = 3
-    lz_window_max: int = 49
-    lz_compressor: str = "lz4"
-    lz_bonus: str = "saved"  # saved: 4*dim(A) - delta bytes (SPEC 3); official: -delta bytes
+    lz_quantization: PositiveFloat = 100.0
+    lz_window_min: int = Field(3, gt=0)
+    lz_window_max: int = 49  # >= lz_window_min (model rule)
+    lz_compressor: Literal["lz4", "zlib", "bz2"] = "lz4"
+    # saved: 4*dim(A) - delta bytes (SPEC 3); official: -delta bytes
+    lz_bonus: Literal["saved", "official"] = "saved"
 
     # --- measurement and bookkeeping ---
-    eval_every: int = 10_000
-    eval_episodes: int = 30
-    log_every: int = 1_000
-    checkpoint_every: int = 50_000
-    device: str = "cpu"
-    threads: int = 0  # torch intra-op threads; 0: one per available core
+    eval_every: int = Field(10_000, gt=0)
+    eval_episodes: int = Field(30, gt=0)
+    log_every: int = Field(1_000, gt=0)
+    checkpoint_every: int = Field(50_000, gt=0)
+    device: Annotated[str, Says("must be cpu or cuda[:N], got {value!r}")
+                      ] = Field("cpu", pattern=r"^(cpu$|cuda)")
+    threads: int = Field(0, ge=0)  # torch intra-op threads; 0: one per available core
+
+    # --- reading and checking ---
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _read(cls, value: Any, info: ValidationInfo) -> Any:
+        return _READERS[FIELD_TYPES[info.field_name]](value, _typed(info))
+
+    @field_validator("seeds")
+    @classmethod
+    def _distinct_seeds(cls, seeds: list[int]) -> list[int]:
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"has a duplicate seed: {seeds}")
+        return seeds
+
+    @model_validator(mode="after")
+    def _cross_field_rules(self, info: ValidationInfo) -> Config:
+        if info.context and info.context.get("fields_only"):
+            return self
+        if self.std_max <= self.std_min:
+            raise ConfigError("std_max", f"must exceed std_min={self.std_min}, got {self.std_max}")
+        if self.log_std_max <= self.log_std_min:
+            raise ConfigError("log_std_max", f"must exceed log_std_min={self.log_std_min}")
+        if not 0 < self.dual_min <= self.dual_init <= self.dual_max:
+            raise ConfigError("dual_init", "must satisfy 0 < dual_min <= dual_init <= dual_max")
+        if self.lz_window_max < self.lz_window_min:
+            raise ConfigError("lz_window_max", f"must be >= lz_window_min={self.lz_window_min}")
+        return self
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any], typed: bool = False,
+                    fields_only: bool = False) -> Config:
+        """Validate `values` (a missing key takes its default). Raises ConfigError.
+        `typed`: the values carry their own type (YAML); `fields_only`: each field on its own,
+        without the cross-field rules."""
+        context = {"typed": typed, "fields_only": fields_only}
+        try:
+            return cls.model_validate(values, context=context)
+        except ValidationError as err:
+            raise _config_error(err, values, typed) from None
+
+    # --- what callers use ---
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return self.model_dump()
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=False)
@@ -90,10 +192,34 @@ class Config:
         return list(self.seeds) if self.seeds else [self.seed]
 
 
-FIELD_TYPES: dict[str, Any] = {f.name: f.type for f in fields(Config)}
+def _type_name(annotation: Any) -> str:
+    """'int', 'float', 'float | None', 'bool', 'str' (Literal too) or 'list[int]'."""
+    origin = typing.get_origin(annotation)
+    if origin is Literal:
+        return "str"
+    if origin in (types.UnionType, typing.Union):
+        inner = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return f"{_type_name(inner[0])} | None"
+    if origin is list:
+        return "list[int]"
+    return annotation.__name__
+
+
+FIELD_TYPES: dict[str, str] = {name: _type_name(f.annotation)
+                               for name, f in Config.model_fields.items()}
 KEYS = tuple(FIELD_TYPES)
 # Keys the CLI sets with its own flags; --set may not set them.
 RUN_KEYS = ("algo", "env", "seed", "steps")
+
+
+# --------------------------------------------------------------------------- reading values
+
+def _typed(info: ValidationInfo) -> bool:
+    return bool(info.context and info.context.get("typed"))
+
+
+def _shown(value: Any) -> str:
+    return "null" if value is None else repr(value)
 
 
 def parse_int(value: Any) -> int:
@@ -110,147 +236,149 @@ def parse_int(value: Any) -> int:
             number = math.nan
         if number.is_integer():
             return int(number)
-    raise ValueError(f"must be an integer, got {value!r}")
+    raise ValueError(f"must be an integer, got {_shown(value)}")
 
 
-def _coerce(name: str, value: Any) -> Any:
-    """Coerce a value (a CLI string or a YAML/JSON scalar) to the field's type."""
-    kind = FIELD_TYPES[name]
-    optional = "None" in kind
+def parse_float(value: Any) -> float:
+    """Ints, floats and numeric strings; a ValueError for anything else, bools included."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
     if isinstance(value, str):
-        text = value.strip()
-        if optional and text.lower() in ("none", "null", ""):
-            return None
-    elif value is None:
-        if optional:
-            return None
-        raise ConfigError(name, f"must be {kind.replace(' | None', '')}, got null")
-    base = kind.replace(" | None", "")
-    if base == "bool":
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in ("true", "1", "yes", "on"):
-            return True
-        if isinstance(value, str) and value.strip().lower() in ("false", "0", "no", "off"):
-            return False
-        raise ConfigError(name, f"must be true or false, got {value!r}")
-    if base == "int":
         try:
-            return parse_int(value)
-        except ValueError as err:
-            raise ConfigError(name, str(err)) from None
-    if base == "float":
-        if isinstance(value, bool):
-            raise ConfigError(name, f"must be a number, got {value!r}")
-        if isinstance(value, (int, float)):
             return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise ConfigError(name, f"must be a number, got {value!r}")
-    if base == "str":
-        if isinstance(value, str):
-            return value.strip()
-        raise ConfigError(name, f"must be a string, got {value!r}")
-    if base == "list[int]":
-        items = value
-        if isinstance(value, str):
-            items = [v for v in value.replace("[", "").replace("]", "").split(",") if v.strip()]
-        if not isinstance(items, (list, tuple)):
-            raise ConfigError(name, f"must be a list of integers, got {value!r}")
-        return [_coerce("seed", v) for v in items]
-    raise AssertionError(f"unhandled field type {kind} for {name}")
+        except ValueError:
+            pass
+    raise ValueError(f"must be a number, got {_shown(value)}")
 
 
-def validate(cfg: Config, check_env: bool = True) -> Config:
-    """Reject impossible values with a one-line ConfigError naming the field."""
-    from cprl import registry  # local: the registry imports the agents
+def _read_bool(value: Any, typed: bool) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str) and not typed:
+        word = value.strip().lower()
+        if word in ("true", "1", "yes", "on"):
+            return True
+        if word in ("false", "0", "no", "off"):
+            return False
+    raise ValueError(f"must be true or false, got {_shown(value)}")
 
-    registry.get(cfg.algo)  # raises ConfigError("algo", ...) listing the known names
 
-    positive = ("steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
-                "log_every", "checkpoint_every", "hidden_size", "latent_dim",
-                "updates_per_step", "lz_window_min")
-    for name in positive:
-        if getattr(cfg, name) <= 0:
-            raise ConfigError(name, f"must be positive, got {getattr(cfg, name)}")
-    if cfg.learning_starts < 0:
-        raise ConfigError("learning_starts", f"must be >= 0, got {cfg.learning_starts}")
-    if cfg.seed < 0:
-        raise ConfigError("seed", f"must be >= 0, got {cfg.seed}")
-    if any(s < 0 for s in cfg.seeds):
-        raise ConfigError("seeds", f"must all be >= 0, got {cfg.seeds}")
-    if len(set(cfg.seeds)) != len(cfg.seeds):
-        raise ConfigError("seeds", f"has a duplicate seed: {cfg.seeds}")
-    if cfg.batch_size < 2:
-        raise ConfigError("batch_size", "must be >= 2 (InfoNCE needs negatives)")
-    if not 0.0 <= cfg.gamma < 1.0:
-        raise ConfigError("gamma", f"must lie in [0, 1), got {cfg.gamma}")
-    if not 0.0 < cfg.tau <= 1.0:
-        raise ConfigError("tau", f"must lie in (0, 1], got {cfg.tau}")
-    for name in ("critic_lr", "actor_lr", "temperature_lr", "dual_lr", "init_temperature",
-                 "reward_scale", "mean_bound", "std_min", "lz_quantization"):
-        value = getattr(cfg, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(name, f"must be a positive finite number, got {value}")
-    if cfg.std_max <= cfg.std_min:
-        raise ConfigError("std_max", f"must exceed std_min={cfg.std_min}, got {cfg.std_max}")
-    if cfg.log_std_max <= cfg.log_std_min:
-        raise ConfigError("log_std_max", f"must exceed log_std_min={cfg.log_std_min}")
-    if not 0 < cfg.dual_min <= cfg.dual_init <= cfg.dual_max:
-        raise ConfigError("dual_init", "must satisfy 0 < dual_min <= dual_init <= dual_max")
-    # The bounds' signs make some constraints impossible: NCE <= 0, so NCE >= I_m needs
-    # I_m < 0 (NCE = 0 needs infinite logits); KL >= 0, so -KL >= I_n needs I_n <= 0.
-    for name in ("I_m", "I_n", "kl_constraint"):
-        if not math.isfinite(getattr(cfg, name)):
-            raise ConfigError(name, f"must be finite, got {getattr(cfg, name)}")
-    if cfg.I_m >= 0:
-        raise ConfigError("I_m", f"NCE <= 0 always, so NCE >= I_m needs I_m < 0; got {cfg.I_m}")
-    if cfg.I_n > 0:
-        raise ConfigError("I_n", f"KL >= 0 always, so -KL >= I_n needs I_n <= 0; got {cfg.I_n}")
-    if cfg.kl_constraint < 0:
-        raise ConfigError("kl_constraint", f"KL >= 0 always, so KL <= c needs c >= 0; "
-                                           f"got {cfg.kl_constraint}")
-    if cfg.lz_window_max < cfg.lz_window_min:
-        raise ConfigError("lz_window_max", f"must be >= lz_window_min={cfg.lz_window_min}")
-    if cfg.lz_compressor not in ("lz4", "zlib", "bz2"):
-        raise ConfigError("lz_compressor", f"must be one of lz4, zlib, bz2; got "
-                                           f"{cfg.lz_compressor!r}")
-    if cfg.lz_bonus not in ("saved", "official"):
-        raise ConfigError("lz_bonus", f"must be one of saved, official; got {cfg.lz_bonus!r}")
-    if cfg.threads < 0:
-        raise ConfigError("threads", f"must be >= 0, got {cfg.threads}")
-    if cfg.device != "cpu" and not cfg.device.startswith("cuda"):
-        raise ConfigError("device", f"must be cpu or cuda[:N], got {cfg.device!r}")
+def _read_str(value: Any, typed: bool) -> str:
+    if isinstance(value, str):
+        return value.strip()
+    raise ValueError(f"must be a string, got {_shown(value)}")
+
+
+def _read_float_or_none(value: Any, typed: bool) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, str) and not typed and value.strip().lower() in ("none", "null", ""):
+        return None
+    return parse_float(value)
+
+
+def _read_int_list(value: Any, typed: bool) -> list[int]:
+    items = value
+    if isinstance(value, str) and not typed:
+        items = [v for v in value.replace("[", "").replace("]", "").split(",") if v.strip()]
+    if isinstance(items, (list, tuple)):
+        try:
+            return [parse_int(v) for v in items]
+        except ValueError:
+            pass
+    raise ValueError(f"must be a list of integers, got {_shown(value)}")
+
+
+_READERS = {
+    "int": lambda value, typed: parse_int(value),
+    "float": lambda value, typed: parse_float(value),
+    "float | None": _read_float_or_none,
+    "bool": _read_bool,
+    "str": _read_str,
+    "list[int]": _read_int_list,
+}
+
+
+# --------------------------------------------------------------------------- errors
+
+_BOUND_WORDS = {"greater_than": ("gt", "must be > {}"),
+                "greater_than_equal": ("ge", "must be >= {}"),
+                "less_than": ("lt", "must be < {}"),
+                "less_than_equal": ("le", "must be <= {}")}
+
+
+def _unknown_key(key: str) -> ConfigError:
+    return ConfigError(key, f"unknown config key; known keys: {', '.join(KEYS)}")
+
+
+def _config_error(err: ValidationError, values: dict[str, Any], typed: bool) -> ConfigError:
+    """Pydantic's first error as one ConfigError line naming the field."""
+    first = err.errors(include_url=False)[0]
+    cause = (first.get("ctx") or {}).get("error")
+    if isinstance(cause, ConfigError):  # a cross-field rule
+        return cause
+    loc = first["loc"]
+    name = str(loc[0]) if loc else "config"
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        return _unknown_key(name)
+    if isinstance(cause, ValueError):  # a reader or a field validator
+        return ConfigError(name, str(cause))
+    value = first["input"]
+    if len(loc) > 1:  # an item of a list: show the whole list as read
+        value = _READERS[FIELD_TYPES[name]](values[name], typed)
+    says = next((m for m in Config.model_fields[name].metadata if isinstance(m, Says)), None)
+    if says is not None and (kind != "finite_number" or says.finite):
+        return ConfigError(name, says.text.format(value=value))
+    if kind == "finite_number":
+        return ConfigError(name, f"must be finite, got {value}")
+    if kind == "greater_than" and first["ctx"]["gt"] == 0:
+        return ConfigError(name, f"must be positive, got {value}")
+    if kind in _BOUND_WORDS:
+        bound, words = _BOUND_WORDS[kind]
+        return ConfigError(name, f"{words.format(first['ctx'][bound])}, got {value}")
+    if kind == "literal_error":
+        choices = typing.get_args(Config.model_fields[name].annotation)
+        return ConfigError(name, f"must be one of {', '.join(choices)}; got {value!r}")
+    return ConfigError(name, f"{first['msg'][0].lower()}{first['msg'][1:]}, got {value!r}")
+
+
+# --------------------------------------------------------------------------- building
+
+def make_config(algo: str = "cprl", env: str = "Hopper-v5", seed: Any = 0,
+                steps: Any = 1_000_000, overrides: dict[str, Any] | None = None,
+                check_env: bool = True) -> Config:
+    """Build and validate a Config: the model, a CUDA device being there, and (`check_env`)
+    the env id. Raises ConfigError (one line, names the field). It does not know the
+    registry: `cprl.registry.make_config` also checks that `algo` is a registered method."""
+    values: dict[str, Any] = {"algo": algo, "env": env, "seed": seed, "steps": steps}
+    for key, value in (overrides or {}).items():
+        if key not in FIELD_TYPES:
+            raise _unknown_key(key)
+        values[key] = value
+    cfg = Config.from_values(values)
     if cfg.device.startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise ConfigError("device", f"{cfg.device!r} requested but CUDA is not available")
     if check_env:
-        from cprl.envs import check_env_id
+        from cprl.envs import check_env_id  # same layer; gymnasium loads only when needed
 
         check_env_id(cfg.env)
     return cfg
 
 
-def make_config(algo: str = "cprl", env: str = "Hopper-v5", seed: int = 0,
-                steps: int = 1_000_000, overrides: dict[str, Any] | None = None,
-                check_env: bool = True) -> Config:
-    """Build and validate a Config. Raises ConfigError (one line, names the field)."""
-    values: dict[str, Any] = {"algo": algo, "env": env, "seed": seed, "steps": steps}
-    for key, value in (overrides or {}).items():
-        if key not in FIELD_TYPES:
-            raise ConfigError(key, f"unknown config key; known keys: {', '.join(KEYS)}")
-        values[key] = value
-    coerced = {key: _coerce(key, value) for key, value in values.items()}
-    return validate(Config(**coerced), check_env=check_env)
+def coerce_value(key: str, value: Any, typed: bool = True) -> Any:
+    """One value read as `key`'s type and checked against that field's own bounds (the
+    cross-field rules wait for the whole config). Raises ConfigError naming `key`."""
+    if key not in FIELD_TYPES:
+        raise _unknown_key(key)
+    return getattr(Config.from_values({key: value}, typed=typed, fields_only=True), key)
 
 
 def parse_set_args(pairs: list[str]) -> dict[str, str]:
-    """Parse ['key=value', ...] from --set into a dict (values stay strings until coerced)."""
+    """Parse ['key=value', ...] from --set into a dict (values stay strings until validated)."""
     out: dict[str, str] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -260,13 +388,18 @@ def parse_set_args(pairs: list[str]) -> dict[str, str]:
         if key in RUN_KEYS:
             raise ConfigError(key, f"set it with --{key}, not --set")
         if key not in FIELD_TYPES:
-            raise ConfigError(key, f"unknown config key; known keys: {', '.join(KEYS)}")
+            raise _unknown_key(key)
         out[key] = value
     return out
 
 
-def config_from_dict(data: dict[str, Any]) -> Config:
-    """Rebuild a Config from config.json (unknown keys are an error)."""
-    overrides = {k: v for k, v in data.items() if k not in RUN_KEYS}
-    return make_config(data["algo"], data["env"], data["seed"], data["steps"], overrides,
-                       check_env=False)
+def config_from_dict(data: Any) -> Config:
+    """Rebuild a Config from config.json through the same model. A key it lacks (one added
+    later, e.g. `lz_bonus`) takes its default; an unknown key is an error. No env, device or
+    algo check: the file describes a run, possibly from another machine."""
+    if not isinstance(data, dict):
+        raise ConfigError("config", f"must be a mapping of keys, got {type(data).__name__}")
+    for key in RUN_KEYS:
+        if key not in data:
+            raise ConfigError(key, "missing")
+    return Config.from_values(data)

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco import MujocoEnv
 
-from cprl.config import ConfigError
+from cprl.errors import ConfigError
 
 
 def _one_line(text: str) -> str:

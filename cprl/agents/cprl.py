@@ -16,7 +16,8 @@ import torch
 from torch import nn
 
 from cprl.agents.latent import LatentSAC
-from cprl.agents.sac import Batch, Representation
+from cprl.agents.sac import Representation
+from cprl.buffer import Batch
 from cprl.networks import BilinearScore, LatentModel, gaussian_kl, info_nce
 from cprl.rng import SeedStreams
 

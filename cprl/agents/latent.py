@@ -11,7 +11,8 @@ import math
 import torch
 from torch import nn
 
-from cprl.agents.sac import SAC, Batch, Representation
+from cprl.agents.sac import SAC, Representation
+from cprl.buffer import Batch
 from cprl.networks import GaussianEncoder
 from cprl.rng import SeedStreams
 

@@ -35,7 +35,8 @@ import lz4.frame
 import numpy as np
 import torch
 
-from cprl.agents.sac import SAC, Batch, Representation
+from cprl.agents.sac import SAC, Representation
+from cprl.buffer import Batch
 from cprl.rng import SeedStreams
 
 COMPRESSORS = {"lz4": lz4.frame.compress, "zlib": zlib.compress, "bz2": bz2.compress}

@@ -20,7 +20,8 @@ from __future__ import annotations
 import torch
 
 from cprl.agents.latent import KLConstrainedSAC
-from cprl.agents.sac import Batch, Representation
+from cprl.agents.sac import Representation
+from cprl.buffer import Batch
 from cprl.networks import LatentModel, gaussian_kl
 from cprl.rng import SeedStreams
 

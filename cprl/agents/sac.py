@@ -23,31 +23,11 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from cprl.buffer import Batch
 from cprl.config import Config
 from cprl.networks import SquashedGaussianPolicy, TwinCritic
 from cprl.optim import LeanAdam
 from cprl.rng import SeedStreams
-
-
-@dataclass
-class Batch:
-    obs_pair: torch.Tensor  # [K, 2B, obs]: s for the first B rows, s' for the last B
-    action: torch.Tensor  # [K, B, act], in [-1, 1]
-    reward: torch.Tensor  # [K, B], raw env reward
-    terminated: torch.Tensor  # [K, B], 1.0 only for true terminations
-    extras: dict = field(default_factory=dict)  # method-specific (e.g. action histories)
-
-    @property
-    def obs(self) -> torch.Tensor:
-        return self.obs_pair[:, : self.action.shape[1]]
-
-    @property
-    def next_obs(self) -> torch.Tensor:
-        return self.obs_pair[:, self.action.shape[1]:]
-
-    @classmethod
-    def from_parts(cls, obs, action, reward, terminated, next_obs, **extras) -> Batch:
-        return cls(torch.cat([obs, next_obs], 1), action, reward, terminated, dict(extras))
 
 
 @dataclass

@@ -23,8 +23,9 @@ from cprl.config import (
     KEYS,
     Config,
     ConfigError,
+    coerce_value,
     config_from_dict,
-    make_config,
+    parse_float,
     parse_int,
 )
 from cprl.logger import EVAL_COLUMNS
@@ -76,6 +77,9 @@ def parse_yaml(text: str) -> Any:
 
 # --------------------------------------------------------------------------- schema
 
+# The sweep file's own fields (steps, seeds, resources, ...) read numbers as the config does
+# (`cprl.config.parse_int`, `parse_float`); config keys go through `cprl.config.Config`.
+
 def _int_like(value: Any) -> Any:
     """Ints, integral floats, and numeric strings such as '1e6' (YAML reads 1e6 as a string);
     other types pass through for pydantic to reject."""
@@ -85,13 +89,9 @@ def _int_like(value: Any) -> Any:
 
 
 def _number(value: Any) -> Any:
-    if isinstance(value, bool):
-        raise ValueError(f"must be a number, got {value!r}")
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            raise ValueError(f"must be a number, got {value!r}") from None
+    """Numbers and numeric strings, never a bool; other types pass through for pydantic."""
+    if isinstance(value, (bool, str)):
+        return parse_float(value)
     return value
 
 
@@ -224,32 +224,6 @@ def method_keys() -> tuple[dict[str, frozenset[str]], frozenset[str]]:
 def applies(key: str, algo: str) -> bool:
     by_algo, every = method_keys()
     return key not in every or key in by_algo.get(algo, frozenset())
-
-
-def coerce_value(key: str, value: Any) -> Any:
-    """A YAML value as the config field's type (strict: no bool for numbers, etc.)."""
-    kind = FIELD_TYPES[key]
-    base = kind.replace(" | None", "")
-    if value is None:
-        if base != kind:
-            return None
-        raise ValueError(f"must be {base}, got null")
-    if base == "bool":
-        if isinstance(value, bool):
-            return value
-        raise ValueError(f"must be true or false, got {value!r}")
-    if base == "int":
-        return int(_int_like(value)) if not isinstance(value, int) else value
-    if base == "float":
-        number = _number(value)
-        if isinstance(number, (int, float)):
-            return float(number)
-        raise ValueError(f"must be a number, got {value!r}")
-    if base == "str":
-        if isinstance(value, str):
-            return value
-        raise ValueError(f"must be a string, got {value!r}")
-    raise ValueError(f"cannot be set by a sweep (type {kind})")
 
 
 def _check_key(where: str, key: str) -> None:
@@ -458,10 +432,10 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         raise SweepError("max_failures", f"must be >= 0, got {model.max_failures}")
 
     def check_value(where: str, key: str, value: Any, base: dict[str, Any]) -> Any:
-        try:
-            value = coerce_value(key, value)
-        except ValueError as err:
-            raise SweepError(where, str(err)) from None
+        try:  # the Config model, on this field alone (YAML values carry their own type)
+            value = coerce_value(key, value, typed=True)
+        except ConfigError as err:
+            raise SweepError(where, _message(err, key)) from None
         try:  # the value on its own; cross-field errors wait for the full trial check
             _make(model.algos[0], model.envs[0], model.seeds[0], model.steps,
                   {**base, key: value}, cluster)
@@ -546,7 +520,9 @@ def _make(algo: str, env: str, seed: int, steps: int, overrides: dict[str, Any],
 
         if not torch.cuda.is_available():
             overrides = {**overrides, "device": "cpu"}
-    return make_config(algo, env, seed, steps, overrides, check_env=False)
+    from cprl import registry
+
+    return registry.make_config(algo, env, seed, steps, overrides, check_env=False)
 
 
 def _check_applies(where: str, key: str, algos: list[str]) -> None:
@@ -656,6 +632,8 @@ def reconcile_existing(sweep: Sweep, trials: list[Trial]) -> None:
     `threads` is bookkeeping: an existing run keeps the thread count it was started with (its
     config.json says so), so that a resume with other `resources` is not a conflict.
     """
+    from cprl import registry
+
     for trial in trials:
         for run_dir, seed in zip(trial.run_dirs(sweep.sweep_dir), trial.seeds, strict=True):
             path = run_dir / "config.json"
@@ -671,8 +649,8 @@ def reconcile_existing(sweep: Sweep, trials: list[Trial]) -> None:
                 overrides["threads"] = old["threads"]
                 trial.overrides["threads"] = old["threads"]
                 sweep.kept_threads[trial.name] = old["threads"]
-            new = make_config(trial.algo, trial.env, seed, sweep.steps, overrides,
-                              check_env=False).to_dict()
+            new = registry.make_config(trial.algo, trial.env, seed, sweep.steps, overrides,
+                                       check_env=False).to_dict()
             for key, value in new.items():
                 if old.get(key) != value:
                     where = ("steps" if key == "steps" else f"grid.{key}" if key in trial.grid

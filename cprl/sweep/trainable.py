@@ -33,8 +33,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from cprl.config import coerce_value
 from cprl.sweep import naming
-from cprl.sweep.spec import METRIC_COLUMNS, Trial, coerce_value
+from cprl.sweep.spec import METRIC_COLUMNS, Trial
 
 FAULT_ENV = "CPRL_SWEEP_FAULT_AFTER_STEP"
 TRIAL_FILE = "trial.json"
@@ -287,7 +288,7 @@ class TrialRun:
     def _run_locked(self) -> None:
         import ray
 
-        from cprl.config import make_config
+        from cprl.registry import make_config
         from cprl.train import DivergenceError, train
 
         t = self.trial
