@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from cprl import registry
 from cprl.buffer import ReplayBuffer
@@ -85,35 +86,40 @@ class ActionScale:
 
 
 class Progress:
-    """A live line on a terminal; one line per evaluation otherwise."""
+    """The progress line, drawn by tqdm: steps, steps/s, the last eval return and the ETA.
 
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled
+    On a terminal tqdm redraws it in place, at most once a second. Otherwise (CI logs, pipes)
+    one line is written per evaluation, the same fields without the bar. Disabled: nothing."""
+
+    LOG_FORMAT = "step {n:,}/{total:,}  {rate_fmt}{postfix}  ETA {remaining}"
+
+    def __init__(self, total: int, start: int, enabled: bool):
+        self.total, self.start, self.enabled = total, start, enabled
         self.tty = enabled and sys.stderr.isatty()
-        self.last_print = 0.0
-        self.last_return = math.nan
-        self.sps = 0.0
+        self.started = time.monotonic()
+        self.bar = (tqdm(total=total, initial=start, unit=" steps", file=sys.stderr,
+                         mininterval=1.0, dynamic_ncols=True) if self.tty else None)
 
-    def update(self, step: int, sps: float, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if not force and (not self.tty or now - self.last_print < 1.0):
-            return
-        self.last_print = now
-        eta = (self.total - step) / sps if sps > 0 else math.inf
-        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "--"
-        line = (f"step {step:>9,}/{self.total:,}  {sps:7.1f} steps/s  "
-                f"last eval return {self.last_return:9.2f}  ETA {eta_text}")
-        if self.tty:
-            sys.stderr.write("\r" + line)
-        else:
+    def advance(self, step: int) -> None:
+        if self.bar is not None:
+            self.bar.update(step - self.bar.n)
+
+    def evaluated(self, step: int, mean_return: float) -> None:
+        postfix = f"last eval return {mean_return:.2f}"
+        if self.bar is not None:
+            self.bar.set_postfix_str(postfix, refresh=False)
+            self.advance(step)
+            self.bar.refresh()
+        elif self.enabled:
+            line = tqdm.format_meter(step, self.total, time.monotonic() - self.started,
+                                     unit=" steps", bar_format=self.LOG_FORMAT,
+                                     postfix=postfix, initial=self.start)
             sys.stderr.write(line + "\n")
-        sys.stderr.flush()
+            sys.stderr.flush()
 
     def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
+        if self.bar is not None:
+            self.bar.close()
 
 
 def evaluate(agent, envs, scale: ActionScale, cfg: Config, step: int,
@@ -302,7 +308,7 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         obs.append(o)
     obs = np.stack(obs).astype(np.float32)
 
-    meter = Progress(cfg.steps, progress)
+    meter = Progress(cfg.steps, step, progress)
     sums: dict[str, torch.Tensor] = {}
     n_updates = 0
     interval_start, interval_step = time.perf_counter(), step
@@ -351,13 +357,10 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                 now = time.perf_counter()
                 sps = (step - interval_step) / max(now - interval_start, 1e-9)
                 interval_start, interval_step = now, step
-                meter.sps = sps
-                meter.update(step, sps)
                 if n_updates:
                     _write_train_rows(train_logs, sums, n_updates, step, sps, seeds)
                     sums, n_updates = {}, 0
-            elif meter.tty:
-                meter.update(step, meter.sps)
+            meter.advance(step)
 
             if step % cfg.eval_every == 0 or step == cfg.steps:
                 if sums:  # never evaluate a diverged policy
@@ -368,8 +371,7 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                 for d, traj in zip(run_dirs, trajectories, strict=True):
                     _save_npz(d / "trajectories.npz", traj)
                 last_eval = rows
-                meter.last_return = float(np.mean([r["return_mean"] for r in rows]))
-                meter.update(step, meter.sps, force=True)
+                meter.evaluated(step, float(np.mean([r["return_mean"] for r in rows])))
                 if on_eval is not None:
                     on_eval(rows)
 

@@ -362,3 +362,43 @@ def test_checkpoint_from_another_version_is_refused_with_one_line(tmp_path, caps
     assert code != 0
     assert len(err.splitlines()) == 1 and "cannot resume from this checkpoint" in err
     assert len(read_csv(out / "eval.csv")) == 1  # what was logged is kept
+
+
+# ----- the progress line -----
+
+def test_progress_without_a_terminal_is_one_line_per_evaluation(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert train_main(["--algo", "sac", "--env", "Pendulum-v1", "--steps", "200", "--out",
+                       str(out), *sets(TINY)]) == 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2, lines  # evaluations at steps 100 and 200; no "\r" redraws
+    assert lines[0].startswith("step 100/200 ") and lines[1].startswith("step 200/200 ")
+    returns = [float(r["return_mean"]) for r in read_csv(out / "eval.csv")]
+    for line, ret in zip(lines, returns, strict=True):
+        assert "steps/s" in line and f"last eval return {ret:.2f}" in line and "ETA" in line
+        assert "\r" not in line
+
+
+def test_progress_is_silent_with_quiet(tmp_path, capsys):
+    assert train_main(["--algo", "sac", "--env", "Pendulum-v1", "--steps", "100", "--out",
+                       str(tmp_path / "q"), "--quiet", *sets(TINY)]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_progress_on_a_terminal_is_a_live_tqdm_line(monkeypatch):
+    from cprl.train import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    meter = Progress(1000, 0, enabled=True)
+    for step in range(1, 501):
+        meter.advance(step)
+    meter.evaluated(500, 12.345)
+    meter.close()
+    text = term.getvalue()
+    assert "\r" in text and "500/1000" in text and "last eval return 12.35" in text
+    assert "steps/s" in text and text.endswith("\n")
