@@ -186,8 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         partial.rename(final)
         return 0
 
-    from cprl.config import ConfigError
     from cprl.envs import check_env_id
+    from cprl.errors import ConfigError
 
     for env_id in args.envs:
         try:

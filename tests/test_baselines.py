@@ -93,7 +93,7 @@ def test_method_keys_name_what_each_method_reads():
     keys = {name: set(registry.get(name).method_keys) for name in NAMES}
     assert keys["sac"] == set()
     assert keys["lzsac"] == {"lz_quantization", "lz_window_min", "lz_window_max",
-                             "lz_compressor"}
+                             "lz_compressor", "lz_bonus"}
     assert "kl_constraint" in keys["rpc"] and "kl_constraint" in keys["vib"]
     assert "I_m" in keys["cprl"] and "I_m" not in keys["non_infonce"]
     assert "I_n" in keys["non_infonce"] and "I_n" not in keys["rpc"]
