@@ -65,10 +65,23 @@ def train_reset_seed(seed: int, step: int) -> int:
                                       >> 1)
 
 
-def set_threads(n: int) -> None:
-    if n == 0:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    torch.set_num_threads(max(1, n))
+def resolve_threads(requested: int) -> tuple[int, str]:
+    """Torch intra-op threads and where the number came from, as the ecosystem does it: an
+    explicit `threads` > 0 wins, then OMP_NUM_THREADS when set, then the cores this process
+    may run on (its CPU affinity)."""
+    if requested > 0:
+        return requested, "threads"
+    omp = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if omp.isdigit() and int(omp) > 0:
+        return int(omp), "OMP_NUM_THREADS"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, cores or 1), "cores"
+
+
+def set_threads(requested: int) -> int:
+    n, _ = resolve_threads(requested)
+    torch.set_num_threads(n)
+    return n
 
 
 class ActionScale:

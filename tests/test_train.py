@@ -422,3 +422,30 @@ def test_progress_on_a_terminal_is_a_live_tqdm_line(monkeypatch):
     text = term.getvalue()
     assert "\r" in text and "500/1000" in text and "last eval return 12.35" in text
     assert "steps/s" in text and text.endswith("\n")
+
+
+# ----- threads -----
+
+def test_thread_count_explicit_then_omp_num_threads_then_cores(monkeypatch):
+    from cprl.train import resolve_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert resolve_threads(5) == (5, "threads")  # an explicit count wins
+    assert resolve_threads(0) == (3, "OMP_NUM_THREADS")
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    cores = len(os.sched_getaffinity(0))
+    assert resolve_threads(0) == (cores, "cores")
+    monkeypatch.setenv("OMP_NUM_THREADS", "")  # set but empty: as if unset
+    assert resolve_threads(0) == (cores, "cores")
+
+
+def test_openmp_threads_sleep_while_they_wait_unless_told_otherwise():
+    """cprl sets OMP_WAIT_POLICY=PASSIVE before torch loads (two runs sharing a machine would
+    otherwise spin on each other's cores); an explicit setting is left alone."""
+    code = "import cprl, os; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "PASSIVE"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"},
+                         capture_output=True, text=True)
+    assert out.stdout.strip() == "ACTIVE"
