@@ -13,8 +13,7 @@ Policies:
   (threads spin before they sleep): the old default;
 - `one`: one thread;
 - `passive`: one thread per core with OMP_WAIT_POLICY=PASSIVE (threads sleep at once);
-- `default`: whatever `threads: 0` does now (the harness's default), nothing else set
-  (one thread per core, OMP_WAIT_POLICY=PASSIVE from `cprl/__init__.py`).
+- `default`: whatever `threads: 0` does now (the harness's default), nothing else set.
 
     python benchmarks/threads.py --repeats 2 --json benchmarks/out/threads.json
 """
@@ -32,9 +31,7 @@ import time
 from pathlib import Path
 
 POLICIES = {
-    # An empty OMP_WAIT_POLICY is present (cprl's setdefault leaves it) but invalid, so GNU
-    # OpenMP ignores it and keeps its own default: the behaviour before cprl set PASSIVE.
-    "cores": ({"OMP_WAIT_POLICY": ""}, ["--set", f"threads={len(os.sched_getaffinity(0))}"]),
+    "cores": ({}, ["--set", f"threads={len(os.sched_getaffinity(0))}"]),
     "one": ({}, ["--set", "threads=1"]),
     "passive": ({"OMP_WAIT_POLICY": "PASSIVE"},
                 ["--set", f"threads={len(os.sched_getaffinity(0))}"]),

@@ -438,14 +438,3 @@ def test_thread_count_explicit_then_omp_num_threads_then_cores(monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "")  # set but empty: as if unset
     assert resolve_threads(0) == (cores, "cores")
 
-
-def test_openmp_threads_sleep_while_they_wait_unless_told_otherwise():
-    """cprl sets OMP_WAIT_POLICY=PASSIVE before torch loads (two runs sharing a machine would
-    otherwise spin on each other's cores); an explicit setting is left alone."""
-    code = "import cprl, os; print(os.environ['OMP_WAIT_POLICY'])"
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert out.stdout.strip() == "PASSIVE"
-    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"},
-                         capture_output=True, text=True)
-    assert out.stdout.strip() == "ACTIVE"
