@@ -46,7 +46,7 @@ RUN_FILES = ("config.json", "eval.csv", "train.csv", "trajectories.npz")
 NOT_GRID_KEYS = frozenset({
     "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
     "logdir", "log_dir", "trial", "trial_id", "trial_name", "resume", "restart", "address",
-    "checkpoint_every", "log_every",
+    "checkpoint_every", "log_every", "wall_s",
 })
 KEY_COLUMNS = ("sweep", "algo", "env", "grid", "seed")
 
