@@ -13,6 +13,7 @@ Policies:
   (threads spin before they sleep): the old default;
 - `one`: one thread;
 - `passive`: one thread per core with OMP_WAIT_POLICY=PASSIVE (threads sleep at once);
+- `spin10k`: one thread per core, GOMP_SPINCOUNT=10000 (spin briefly, then sleep);
 - `default`: whatever `threads: 0` does now (the harness's default), nothing else set.
 
     python benchmarks/threads.py --repeats 2 --json benchmarks/out/threads.json
@@ -35,6 +36,10 @@ POLICIES = {
     "one": ({}, ["--set", "threads=1"]),
     "passive": ({"OMP_WAIT_POLICY": "PASSIVE"},
                 ["--set", f"threads={len(os.sched_getaffinity(0))}"]),
+    # GNU OpenMP spins GOMP_SPINCOUNT times (300,000 by default) before it sleeps; a short spin
+    # keeps most of the wake-up speed of spinning without burning a shared core for long.
+    "spin10k": ({"GOMP_SPINCOUNT": "10000"},
+                ["--set", f"threads={len(os.sched_getaffinity(0))}"]),
     "default": ({}, []),
 }
 
@@ -42,7 +47,7 @@ POLICIES = {
 def command(args, out: Path, seed: int, policy: str) -> tuple[list[str], dict]:
     extra_env, flags = POLICIES[policy]
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",
-                                                            "OMP_WAIT_POLICY")}
+                                                            "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     env.update(extra_env)
     cmd = ["cprl-train", "--algo", args.algo, "--env", args.env, "--seed", str(seed),
            "--steps", str(args.steps), "--out", str(out), "--quiet",
