@@ -280,6 +280,8 @@ def run(argv: list[str] | None = None) -> int:
         print(f"{PROG}: skipped {s.path}: {s.reason}", file=sys.stderr)
     for n in notes:
         print(f"{PROG}: note: {n}", file=sys.stderr)
+    sys.stderr.flush()
+    print(f"{PROG}: open {(out / 'report.html').resolve()}", flush=True)  # the last line
     return 0
 
 
