@@ -232,8 +232,9 @@ def _differs(what: str, ep: Episode, step: int, detail: str = "") -> ReplayMisma
 
 
 def replay(ep: Episode, env=None) -> Replay:
-    """Step the stored actions from the stored reset seed and check every observation and
-    reward exactly; `ReplayMismatch` names the first step that differs."""
+    """Step the stored actions from the stored reset seed and check every observation exactly
+    and every reward to float32 rounding; `ReplayMismatch` names the first step that
+    differs."""
     own = env is None
     if own:
         env = make_mujoco_env(ep.env_id)
@@ -263,7 +264,12 @@ def replay(ep: Episode, env=None) -> Replay:
                 raise _differs("the observation", ep, t, f" (max |difference| {gap:.3g})")
             mujoco.mj_getState(model, data, states[t], STATE)
             obs, reward, terminated, truncated, info = env.step(ep.actions[t])
-            if float(reward) != float(ep.rewards[t]):
+            # Observations must match bit for bit; a reward only to float32 rounding: runs
+            # written before evaluation stepped with float32 actions (before 2026-12-16)
+            # stepped with the same values as float64, which changes only the rounding of
+            # Gymnasium's control cost (about 1e-10 relative), never the physics.
+            if not math.isclose(float(reward), float(ep.rewards[t]), rel_tol=1e-7,
+                                abs_tol=1e-9):
                 raise _differs("the reward", ep, t,
                                f" ({float(reward)!r} against {float(ep.rewards[t])!r})")
             returns[t + 1] = returns[t] + float(reward)
