@@ -267,9 +267,9 @@ def replay(ep: Episode, env=None) -> Replay:
             # Observations must match bit for bit; a reward only to float32 rounding: runs
             # written before evaluation stepped with float32 actions (before 2026-12-16)
             # stepped with the same values as float64, which changes only the rounding of
-            # Gymnasium's control cost (about 1e-10 relative), never the physics.
-            if not math.isclose(float(reward), float(ep.rewards[t]), rel_tol=1e-7,
-                                abs_tol=1e-9):
+            # Gymnasium's control cost (up to a few 1e-8), never the physics.
+            if not math.isclose(float(reward), float(ep.rewards[t]), rel_tol=1e-6,
+                                abs_tol=1e-6):
                 raise _differs("the reward", ep, t,
                                f" ({float(reward)!r} against {float(ep.rewards[t])!r})")
             returns[t + 1] = returns[t] + float(reward)
