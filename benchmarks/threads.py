@@ -14,7 +14,9 @@ Policies:
 - `one`: one thread;
 - `passive`: one thread per core with OMP_WAIT_POLICY=PASSIVE (threads sleep at once);
 - `spin10k`: one thread per core, GOMP_SPINCOUNT=10000 (spin briefly, then sleep);
-- `default`: whatever `threads: 0` does now (the harness's default), nothing else set.
+- `default`: whatever `threads: 0` does now (the harness's default), nothing else set: the
+  cores shared among the live cprl runs (cprl/cores.py), so one thread each for a pair on 2
+  cores and every core for a run alone.
 
     python benchmarks/threads.py --repeats 2 --json benchmarks/out/threads.json
 """

@@ -23,12 +23,14 @@ from tqdm import tqdm
 from cprl import registry
 from cprl.buffer import ReplayBuffer
 from cprl.config import Config, config_from_dict
+from cprl.cores import CoreShare, affinity_cores
 from cprl.envs import is_mujoco, make_env
 from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
 from cprl.metrics import bzip2_sizes, cost_of_transport, cot_summary
 from cprl.rng import SeedStreams
 
 CHECKPOINT_FILE = "state.pt"
+SHARE_CHECK_EVERY = 250  # env steps between looks at how many runs share the cores
 
 
 class DivergenceError(RuntimeError):
@@ -65,23 +67,16 @@ def train_reset_seed(seed: int, step: int) -> int:
                                       >> 1)
 
 
-def resolve_threads(requested: int) -> tuple[int, str]:
+def resolve_threads(requested: int, live_runs: int = 1) -> tuple[int, str]:
     """Torch intra-op threads and where the number came from, as the ecosystem does it: an
     explicit `threads` > 0 wins, then OMP_NUM_THREADS when set, then the cores this process
-    may run on (its CPU affinity)."""
+    may run on (its CPU affinity) shared among the `live_runs` cprl runs on them now."""
     if requested > 0:
         return requested, "threads"
     omp = os.environ.get("OMP_NUM_THREADS", "").strip()
     if omp.isdigit() and int(omp) > 0:
         return int(omp), "OMP_NUM_THREADS"
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, cores or 1), "cores"
-
-
-def set_threads(requested: int) -> int:
-    n, _ = resolve_threads(requested)
-    torch.set_num_threads(n)
-    return n
+    return max(1, len(affinity_cores()) // max(1, live_runs)), "cores"
 
 
 class ActionScale:
@@ -265,7 +260,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     for d, c in zip(run_dirs, seed_cfgs, strict=True):
         _check_existing(d, c)
 
-    set_threads(cfg.threads)
+    threads, thread_source = resolve_threads(cfg.threads)
+    torch.set_num_threads(threads)
     # Denormal floats (below 1.2e-38, e.g. Adam moments of gradients scaled by a multiplier
     # near its 1e-6 floor) are slow on x86 and carry no signal here: flush them to zero.
     torch.set_flush_denormal(True)
@@ -330,7 +326,11 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     n_updates = 0
     interval_start, interval_step = time.perf_counter(), step
     last_eval: list[dict] = []
+    # Default threads: this run's share of the cores, re-checked as other runs come and go.
+    core_share = CoreShare() if thread_source == "cores" else None
     try:
+        if core_share is not None:
+            torch.set_num_threads(resolve_threads(0, core_share.live_runs())[0])
         while step < cfg.steps:
             # Algorithm C1: uniform-random actions for `learning_starts` steps, then pi.
             if step < cfg.learning_starts:
@@ -378,6 +378,10 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                     _write_train_rows(train_logs, sums, n_updates, step, sps, seeds)
                     sums, n_updates = {}, 0
             meter.advance(step)
+            if core_share is not None and step % SHARE_CHECK_EVERY == 0:
+                threads, _ = resolve_threads(0, core_share.live_runs())
+                if threads != torch.get_num_threads():
+                    torch.set_num_threads(threads)
 
             if step % cfg.eval_every == 0 or step == cfg.steps:
                 if sums:  # never evaluate a diverged policy
@@ -400,6 +404,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                 break
     finally:
         meter.close()
+        if core_share is not None:
+            core_share.close()
         for log in eval_logs + train_logs:
             log.close()
         for env in envs + eval_envs:

@@ -29,6 +29,7 @@ LAYERS = {
     "cprl.networks": 1,
     "cprl.optim": 1,
     "cprl.rng": 1,
+    "cprl.cores": 1,
     "cprl.envs": 1,
     "cprl.metrics": 1,
     "cprl.buffer": 1,

@@ -437,4 +437,7 @@ def test_thread_count_explicit_then_omp_num_threads_then_cores(monkeypatch):
     assert resolve_threads(0) == (cores, "cores")
     monkeypatch.setenv("OMP_NUM_THREADS", "")  # set but empty: as if unset
     assert resolve_threads(0) == (cores, "cores")
+    assert resolve_threads(0, live_runs=2) == (max(1, cores // 2), "cores")  # shared cores
+    assert resolve_threads(0, live_runs=99) == (1, "cores")  # never below one thread
+    assert resolve_threads(4, live_runs=2) == (4, "threads")  # an explicit count is kept
 
