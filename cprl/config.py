@@ -137,7 +137,7 @@ class Config(BaseModel):
     checkpoint_every: int = Field(50_000, gt=0)
     device: Annotated[str, Says("must be cpu or cuda[:N], got {value!r}")
                       ] = Field("cpu", pattern=r"^(cpu$|cuda)")
-    threads: int = Field(0, ge=0)  # torch threads; 0: OMP_NUM_THREADS, else shared cores (cprl/cores.py)
+    threads: int = Field(0, ge=0)  # 0: OMP_NUM_THREADS, else shared cores (cores.py)
 
     # --- reading and checking ---
 
