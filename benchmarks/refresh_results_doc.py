@@ -1,0 +1,101 @@
+"""Refresh docs/results.md from a built report, so that its numbers are the report's own.
+
+    cprl-report results/ && python benchmarks/refresh_results_doc.py results/report
+
+- Between `<!-- report: tables/NAME.md -->` and `<!-- /report -->` it puts that table file of
+  the report (its title in bold, the one-sweep heading dropped).
+- Every `figures/NAME.png` the page links to is copied from the report into docs/figures/.
+- Between `<!-- cost -->` and `<!-- /cost -->` it puts the measured wall time of each trial
+  (trial.json's attempts) and each SB3 reference run (config.json's or timing.json's wall_s).
+
+It writes nothing when a table or figure the page names is missing from the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import sys
+from datetime import datetime
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+TABLE = re.compile(r"(<!-- report: (tables/[\w.-]+\.md) -->\n).*?(<!-- /report -->)", re.S)
+COST = re.compile(r"(<!-- cost -->\n).*?(<!-- /cost -->)", re.S)
+FIGURE = re.compile(r"\]\(figures/([\w.+-]+\.png)\)")
+
+
+def table_text(path: Path) -> str:
+    lines = []
+    for line in path.read_text().splitlines():
+        if line.startswith("## Sweep ") or (not line.strip() and lines and not lines[-1].strip()):
+            continue
+        lines.append(f"**{line[2:]}**" if line.startswith("# ") else line)
+    return "\n".join(lines).strip() + "\n"
+
+
+def attempt_seconds(attempt: dict) -> float | None:
+    if not attempt.get("started") or not attempt.get("ended"):
+        return None
+    return (datetime.fromisoformat(attempt["ended"])
+            - datetime.fromisoformat(attempt["started"])).total_seconds()
+
+
+def cost_table(sweep_dir: Path) -> str:
+    rows = ["| run | seeds | status | wall time (min) | attempts |",
+            "| --- | --- | --- | --- | --- |"]
+    total = 0.0
+    for record_path in sorted(sweep_dir.glob(".groups/*/trial.json")):
+        record = json.loads(record_path.read_text())
+        seconds = [attempt_seconds(a) for a in record.get("attempts", [])]
+        done = sum(s for s in seconds if s is not None)
+        total += done
+        rows.append(f"| {record['algo']} {record['env']} | {len(record['seeds'])} (one process)"
+                    f" | {record['status']} | {done / 60:.0f} | {len(seconds)} |")
+    ref_total = 0.0
+    for config_path in sorted(sweep_dir.glob("*/config.json")):
+        config = json.loads(config_path.read_text())
+        if not config.get("reference"):
+            continue
+        timing = config_path.with_name("timing.json")
+        wall = (json.loads(timing.read_text()) if timing.exists() else config).get("wall_s")
+        if wall is None:
+            continue
+        ref_total += wall
+        rows.append(f"| {config['algo']} {config['env']} (reference) | seed {config['seed']} | "
+                    f"finished | {wall / 60:.0f} | 1 |")
+    rows.append(f"| **sweep trials, summed** | | | **{total / 60:.0f}** | |")
+    rows.append(f"| **SB3 reference, summed** | | | **{ref_total / 60:.0f}** | |")
+    return "\n".join(rows) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("report", type=Path, help="a cprl-report output folder")
+    p.add_argument("--sweep", type=Path, default=Path("results/repro"))
+    p.add_argument("--doc", type=Path, default=DOCS / "results.md")
+    args = p.parse_args(argv)
+    text = args.doc.read_text()
+    missing = [name for _, name, _ in TABLE.findall(text) if not (args.report / name).exists()]
+    figures = sorted(set(FIGURE.findall(text)))
+    missing += [f"figures/{f}" for f in figures if not (args.report / "figures" / f).exists()]
+    if missing:
+        print(f"refresh: error: the report has no {', '.join(str(m) for m in missing)}",
+              file=sys.stderr)
+        return 2
+    text = TABLE.sub(lambda m: m.group(1) + "\n" + table_text(args.report / m.group(2)) + "\n"
+                     + m.group(3), text)
+    text = COST.sub(lambda m: m.group(1) + "\n" + cost_table(args.sweep) + "\n" + m.group(2),
+                    text)
+    (args.doc.parent / "figures").mkdir(exist_ok=True)
+    for name in figures:
+        shutil.copyfile(args.report / "figures" / name, args.doc.parent / "figures" / name)
+    args.doc.write_text(text)
+    print(f"refresh: {args.doc}: {len(TABLE.findall(text))} table(s), {len(figures)} figure(s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
