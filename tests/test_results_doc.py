@@ -1,0 +1,80 @@
+"""benchmarks/refresh_results_doc.py fills docs/results.md from a built report."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("refresh", REPO / "benchmarks" /
+                                              "refresh_results_doc.py")
+refresh = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(refresh)
+
+DOC = """# Results
+
+<!-- cost -->
+stale cost
+<!-- /cost -->
+
+<!-- report: tables/t.md -->
+stale table
+<!-- /report -->
+
+![curves](figures/f.png)
+"""
+
+
+def make_report(root: Path) -> Path:
+    report = root / "report"
+    (report / "tables").mkdir(parents=True)
+    (report / "figures").mkdir()
+    (report / "tables" / "t.md").write_text("# Table D2: return\n\n## Sweep `repro`\n\n"
+                                            "| Method | Hopper-v5 |\n| --- | --- |\n"
+                                            "| SAC | 1000 |\n")
+    (report / "figures" / "f.png").write_bytes(b"\x89PNG fake")
+    return report
+
+
+def make_sweep(root: Path) -> Path:
+    sweep = root / "repro"
+    group = sweep / ".groups" / "sac_Hopper-v5_s0+1+2"
+    group.mkdir(parents=True)
+    attempts = [{"started": "2026-12-16T10:00:00"},  # cut off by a session's end: not counted
+                {"started": "2026-12-16T11:00:00", "ended": "2026-12-16T11:50:00"}]
+    group.joinpath("trial.json").write_text(json.dumps(
+        {"algo": "sac", "env": "Hopper-v5", "seeds": [0, 1, 2], "status": "finished",
+         "attempts": attempts}))
+    ref = sweep / "sb3_sac_Hopper-v5_s0"
+    ref.mkdir()
+    ref.joinpath("config.json").write_text(json.dumps(
+        {"algo": "sb3_sac", "env": "Hopper-v5", "seed": 0, "reference": True}))
+    ref.joinpath("timing.json").write_text(json.dumps({"wall_s": 1800.0}))
+    return sweep
+
+
+def test_tables_figures_and_cost_come_from_the_report(tmp_path):
+    report, sweep = make_report(tmp_path), make_sweep(tmp_path)
+    doc = tmp_path / "docs" / "results.md"
+    doc.parent.mkdir()
+    doc.write_text(DOC)
+    assert refresh.main([str(report), "--sweep", str(sweep), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "stale" not in text
+    assert "**Table D2: return**" in text and "| SAC | 1000 |" in text
+    assert "## Sweep" not in text
+    assert "| sac Hopper-v5 | 3 (one process) | finished | 50 | 2 |" in text  # 50 min counted
+    assert "| sb3_sac Hopper-v5 (reference) | seed 0 | finished | 30 | 1 |" in text
+    assert (doc.parent / "figures" / "f.png").read_bytes() == b"\x89PNG fake"
+    assert refresh.main([str(report), "--sweep", str(sweep), "--doc", str(doc)]) == 0
+    assert doc.read_text() == text  # a second refresh changes nothing
+
+
+def test_a_missing_table_or_figure_writes_nothing(tmp_path, capsys):
+    report, sweep = make_report(tmp_path), make_sweep(tmp_path)
+    (report / "figures" / "f.png").unlink()
+    doc = tmp_path / "results.md"
+    doc.write_text(DOC)
+    assert refresh.main([str(report), "--sweep", str(sweep), "--doc", str(doc)]) == 2
+    assert doc.read_text() == DOC
+    assert not (tmp_path / "figures").exists()
+    assert "figures/f.png" in capsys.readouterr().err
