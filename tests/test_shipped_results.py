@@ -10,6 +10,7 @@ the marker cannot outlive the gap it stands for.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -48,8 +49,9 @@ def test_shipped_groups_are_whole_and_pass_the_check():
     assert groups, "results/repro ships no finished trial"
     problems, _, _ = check.check_sweep(REPRO)
     for group in groups:
-        trial = group.split("_s")[0]  # e.g. cprl_Hopper-v5
-        hits = [p for p in problems if group in p or f"/{trial}_s" in p]
+        trial = group.split("_s")[0]  # e.g. cprl_Hopper-v5 (not lzsac_Hopper-v5 for sac)
+        mine = re.compile(rf"(^|/)({re.escape(group)}|{re.escape(trial)}_s\d+)[:/]")
+        hits = [p for p in problems if mine.search(p)]
         assert hits == [], hits
         record = json.loads((REPRO / ".groups" / group / "trial.json").read_text())
         assert record["last_step"] == SWEEP["steps"]
