@@ -48,6 +48,12 @@ class CoreShare:
         self.path: Path | None = None
         if fcntl is None:
             return
+        try:
+            self._register()
+        except OSError:  # no writable temp dir: count this run alone rather than fail it
+            self.close()
+
+    def _register(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         name = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
         # Lock under a name no one counts, then rename: a file in the register is always locked
@@ -57,8 +63,8 @@ class CoreShare:
         fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
         json.dump({"pid": os.getpid(), "cores": sorted(self.cores)}, self._file)
         self._file.flush()
+        os.replace(tmp, self.folder / f"{name}.run")
         self.path = self.folder / f"{name}.run"
-        os.replace(tmp, self.path)
 
     def live_runs(self) -> int:
         """Live runs (this one included) whose cores overlap ours; dead entries are removed."""
@@ -87,7 +93,7 @@ class CoreShare:
             if self.path is not None:
                 self.path.unlink(missing_ok=True)
             self._file.close()
-            self._file = None
+            self._file, self.path = None, None
 
     def __enter__(self) -> CoreShare:
         return self

@@ -124,3 +124,12 @@ def test_explicit_threads_neither_register_nor_change(tmp_path, monkeypatch):
     seen, entries, _ = _threads_seen(tmp_path, monkeypatch, threads=3)
     assert seen == [3, 3]
     assert entries == [1, 0]  # only the other run's entry, never one of its own
+
+
+def test_an_unwritable_register_counts_the_run_alone(tmp_path, four_cores):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the register folder should be")
+    share = CoreShare(blocker / "register")  # mkdir fails: OSError
+    assert share.path is None and share.live_runs() == 1
+    assert resolve_threads(0, share.live_runs())[0] == 4
+    share.close()
