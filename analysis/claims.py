@@ -190,9 +190,9 @@ def to_markdown(table: pd.DataFrame, note: str) -> str:
 def claims_note(reps: int, seed: int, final_window: float) -> str:
     return (f"Final scores as in Table D2 (final window {final_window:g} steps, or the last 10% "
             f"of shorter runs). 95% percentile intervals from {reps} stratified-bootstrap "
-            f"replicates (seeds resampled within each method; seed {seed}). Holds / fails: the "
-            f"whole interval on the claim's side / the other side; otherwise the data cannot "
-            f"tell. Bounds: converged when the interval lies within ±{BOUND_TOLERANCE:.0%} of "
+            f"replicates (seeds resampled within each method; bootstrap seed {seed}). Holds / "
+            f"fails: the whole interval on the claim's side / the other side; otherwise the data "
+            f"cannot tell. Bounds: converged when the interval lies within ±{BOUND_TOLERANCE:.0%} of "
             f"|constraint|. bzip2 uses bytes per step on tasks that terminate.")
 
 
