@@ -192,8 +192,8 @@ def claims_note(reps: int, seed: int, final_window: float) -> str:
             f"of shorter runs). 95% percentile intervals from {reps} stratified-bootstrap "
             f"replicates (seeds resampled within each method; bootstrap seed {seed}). Holds / "
             f"fails: the whole interval on the claim's side / the other side; otherwise the data "
-            f"cannot tell. Bounds: converged when the interval lies within ±{BOUND_TOLERANCE:.0%} of "
-            f"|constraint|. bzip2 uses bytes per step on tasks that terminate.")
+            f"cannot tell. Bounds: converged when the interval lies within "
+            f"±{BOUND_TOLERANCE:.0%} of |constraint|. bzip2 uses bytes per step on tasks that terminate.")
 
 
 def write_claims(table: pd.DataFrame, folder: Path, note: str) -> list[Path]:
