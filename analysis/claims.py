@@ -193,7 +193,8 @@ def claims_note(reps: int, seed: int, final_window: float) -> str:
             f"replicates (seeds resampled within each method; bootstrap seed {seed}). Holds / "
             f"fails: the whole interval on the claim's side / the other side; otherwise the data "
             f"cannot tell. Bounds: converged when the interval lies within "
-            f"±{BOUND_TOLERANCE:.0%} of |constraint|. bzip2 uses bytes per step on tasks that terminate.")
+            f"±{BOUND_TOLERANCE:.0%} of |constraint|. bzip2 uses bytes per step on tasks that "
+            f"terminate.")
 
 
 def write_claims(table: pd.DataFrame, folder: Path, note: str) -> list[Path]:
