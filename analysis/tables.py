@@ -238,8 +238,8 @@ def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
         sections.append(Table("d2_iqm", "Final return, IQM [95% bootstrap CI]", sweep,
                               tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
     note = (f"IQM = scipy.stats.trim_mean(x, 0.25) over seeds; 95% percentile interval of "
-            f"{options.bootstrap_reps} stratified-bootstrap replicates (seed "
-            f"{options.bootstrap_seed}); no interval for a single seed.")
+            f"{options.bootstrap_reps} stratified-bootstrap replicates (bootstrap "
+            f"seed {options.bootstrap_seed}); no interval for a single seed.")
     return TableKind("table_d2_iqm", "Table D2 (IQM): final return, IQM with 95% "
                      "stratified-bootstrap interval", "Table D2", sections,
                      [_window_note(options), note])
