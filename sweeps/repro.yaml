@@ -9,9 +9,10 @@
 # Estimated before the run, from two processes side by side with 1 thread each: sac about 100
 #   and cprl about 62 seed-steps/s per process, so a sac trial ~50 min, a cprl trial ~80 min,
 #   ~5 h for the sweep.
-# Measured wall time (two trials at once on 2 cores, 3 seeds each): cprl 81 and 84 min,
-#   sac 64 and 66 min (beside an SB3 run for its first 45 min), rpc 77 and 79 min.
-#   The rest and the total: docs/results.md, "Measured cost" (from each trial's trial.json).
+# Measured wall time (two trials at once on 2 cores, 3 seeds each), 929 min for the 10 trials:
+#   cprl 81 and 84 min, sac 64 and 66 (beside an SB3 run for its first 45 min), rpc 77 and 79,
+#   vib 125 and 128, lzsac 108 and 117 (vib and lzsac on a slower machine, lzsac partly beside
+#   an SB3 run). Per trial, from each trial.json: docs/results.md, "Measured cost".
 # Run: cprl-sweep sweeps/repro.yaml (again to resume); report: cprl-report results/
 name: repro
 algos: [sac, cprl, rpc, vib, lzsac]

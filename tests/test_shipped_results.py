@@ -2,9 +2,9 @@
 check passes on every shipped trial, and `cprl-report` shows every shipped method, the SB3
 reference and every figure the sweep calls for.
 
-`test_the_shipped_sweep_is_complete` is a strict xfail while the sweep is still being run
-across sessions (docs/results.md, *Progress*): it fails loudly once the last trial lands, so
-the marker cannot outlive the gap it stands for.
+`test_the_shipped_reference_has_every_seed` is a strict xfail while SB3 SAC's seeds are still
+being run across sessions (docs/results.md, *Progress*): it fails loudly once the last one
+lands, so the marker cannot outlive the gap it stands for.
 """
 
 from __future__ import annotations
@@ -100,12 +100,19 @@ def test_every_figure_is_drawn(report):
         assert display_name(algo) in html
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10: the repro sweep is still being run across "
-                                       "sessions (docs/results.md, Progress)")
 def test_the_shipped_sweep_is_complete():
     assert check.main([str(REPRO)]) == 0
     runs = {(r["algo"], r["env"], r["seed"]) for r in shipped_runs()}
-    for algo in SWEEP["algos"] + [REFERENCE]:
+    for algo in SWEEP["algos"]:
         for env in SWEEP["envs"]:
             for seed in SWEEP["seeds"]:
                 assert (algo, env, seed) in runs, (algo, env, seed)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10: SB3 SAC seeds 1 and 2 are still being run "
+                                       "across sessions (docs/results.md, Progress)")
+def test_the_shipped_reference_has_every_seed():
+    runs = {(r["algo"], r["env"], r["seed"]) for r in shipped_runs()}
+    for env in SWEEP["envs"]:
+        for seed in SWEEP["seeds"]:
+            assert (REFERENCE, env, seed) in runs, (REFERENCE, env, seed)
