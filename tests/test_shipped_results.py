@@ -109,7 +109,7 @@ def test_the_shipped_sweep_is_complete():
                 assert (algo, env, seed) in runs, (algo, env, seed)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10: SB3 SAC seeds 1 and 2 are still being run "
+@pytest.mark.xfail(strict=True, reason="issue 10: SB3 SAC's missing seeds are still being run "
                                        "across sessions (docs/results.md, Progress)")
 def test_the_shipped_reference_has_every_seed():
     runs = {(r["algo"], r["env"], r["seed"]) for r in shipped_runs()}
