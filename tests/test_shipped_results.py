@@ -1,10 +1,6 @@
 """The reproduction shipped in `results/repro/` (issue 10) rebuilds as committed: the sweep
 check passes on every shipped trial, and `cprl-report` shows every shipped method, the SB3
-reference and every figure the sweep calls for.
-
-`test_the_shipped_reference_has_every_seed` is a strict xfail while SB3 SAC's seeds are still
-being run across sessions (docs/results.md, *Progress*): it fails loudly once the last one
-lands, so the marker cannot outlive the gap it stands for.
+reference (every task, every seed) and every figure the sweep calls for.
 """
 
 from __future__ import annotations
@@ -109,8 +105,6 @@ def test_the_shipped_sweep_is_complete():
                 assert (algo, env, seed) in runs, (algo, env, seed)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10: SB3 SAC's missing seeds are still being run "
-                                       "across sessions (docs/results.md, Progress)")
 def test_the_shipped_reference_has_every_seed():
     runs = {(r["algo"], r["env"], r["seed"]) for r in shipped_runs()}
     for env in SWEEP["envs"]:
