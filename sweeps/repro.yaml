@@ -13,6 +13,8 @@
 #   cprl 81 and 84 min, sac 64 and 66 (beside an SB3 run for its first 45 min), rpc 77 and 79,
 #   vib 125 and 128, lzsac 108 and 117 (vib and lzsac on a slower machine, lzsac partly beside
 #   an SB3 run). Per trial, from each trial.json: docs/results.md, "Measured cost".
+# SB3 SAC reference (benchmarks/sb3_reference.py, one process and one thread per run): 387 min
+#   for its 6 runs, 51 to 56 min each, but 120 for HalfCheetah seed 1 (beside both lzsac trials).
 # Run: cprl-sweep sweeps/repro.yaml (again to resume); report: cprl-report results/
 name: repro
 algos: [sac, cprl, rpc, vib, lzsac]
