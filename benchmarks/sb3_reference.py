@@ -78,6 +78,7 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from cprl import provenance
     from cprl.envs import make_env
     from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
     from cprl.train import ActionScale, _save_npz, evaluate
@@ -95,6 +96,10 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
               "target_entropy": -float(act_dim), "threads": args.threads, "sb3": settings}
     out.mkdir(parents=True)
     write_atomic(out / "config.json", json.dumps(config, indent=2) + "\n")
+    # A reference run restarts from step 0, so it has one attempt.
+    provenance.record(out, provenance.attempt(torch.get_num_threads(), "cpu", 0,
+                                              extra_packages=("stable-baselines3",)),
+                      fresh=True)
     eval_log, train_log = CsvLog(out / "eval.csv", EVAL_COLUMNS), CsvLog(out / "train.csv",
                                                                          TRAIN_COLUMNS)
     eval_log.start()

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from cprl import registry
+from cprl import provenance, registry
 from cprl.buffer import ReplayBuffer
 from cprl.config import Config, config_from_dict
 from cprl.cores import CoreShare, affinity_cores
@@ -331,6 +331,10 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     try:
         if core_share is not None:
             torch.set_num_threads(resolve_threads(0, core_share.live_runs())[0])
+        # provenance.json: one entry per attempt (a start from step 0 begins the file anew).
+        entry = provenance.attempt(torch.get_num_threads(), cfg.device, step)
+        for d in run_dirs:
+            provenance.record(d, entry, fresh=step == 0)
         while step < cfg.steps:
             # Algorithm C1: uniform-random actions for `learning_starts` steps, then pi.
             if step < cfg.learning_starts:

@@ -96,6 +96,7 @@ def check_run(run_dir: Path, algo: str, env: str, seed: int, steps: int,
         if not trains or trains[-1] != steps:
             problems.append(f"{run_dir / 'train.csv'}: last step "
                             f"{trains[-1] if trains else None}, expected {steps}")
+    problems += check_provenance(run_dir)
     npz = run_dir / "trajectories.npz"
     try:
         import numpy as np
@@ -105,6 +106,38 @@ def check_run(run_dir: Path, algo: str, env: str, seed: int, steps: int,
                 problems.append(f"{npz}: no 'seeds' array")
     except (OSError, ValueError) as err:
         problems.append(f"{npz}: unreadable ({err})")
+    return problems
+
+
+def check_provenance(run_dir: Path) -> list[str]:
+    """provenance.json (SPEC section 7): present, readable, and each attempt names the code,
+    the versions, the CPU, the threads, the device and the start time."""
+    from cprl import provenance
+
+    path = run_dir / provenance.FILE
+    try:
+        data = provenance.read(run_dir)
+    except provenance.ProvenanceError as err:
+        return [str(err)]
+    if data is None:
+        return [f"{path}: missing (what made this run?)"]
+    if not data["attempts"]:
+        return [f"{path}: no attempts"]
+    problems = []
+    for i, entry in enumerate(data["attempts"]):
+        if not isinstance(entry, dict):
+            problems.append(f"{path}: attempts[{i}] is not a mapping")
+            continue
+        missing = [k for k in provenance.ENTRY_KEYS if k not in entry]
+        if missing:
+            problems.append(f"{path}: attempts[{i}] lacks {', '.join(missing)}")
+        code = entry.get("code") or {}
+        if not (code.get("git_commit") or code.get("package_version")):
+            problems.append(f"{path}: attempts[{i}] names no git commit or package version")
+        versions = entry.get("versions") or {}
+        absent = [k for k in ("python", *provenance.PACKAGES) if k not in versions]
+        if absent:
+            problems.append(f"{path}: attempts[{i}] lacks the versions of {', '.join(absent)}")
     return problems
 
 

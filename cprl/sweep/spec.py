@@ -126,9 +126,15 @@ class SearchModel(_Strict):
     seed: IntLike = 0
 
 
+class PartModel(_Strict):
+    algos: list[str]
+    grid: dict[str, list[Any]] = {}
+
+
 class SweepModel(_Strict):
     name: str
-    algos: list[str]
+    algos: list[str] | None = None
+    parts: list[PartModel] | None = None
     envs: list[str]
     seeds: list[IntLike]
     steps: IntLike
@@ -165,6 +171,11 @@ def _model_at(loc: tuple) -> type[BaseModel] | None:
             model = ResourcesModel
         elif model is SweepModel and part == "search":
             model = SearchModel
+        elif model is SweepModel and part == "parts":
+            if not rest or not isinstance(rest[0], int):
+                return None
+            rest.pop(0)  # the index
+            model = PartModel
         elif model is SearchModel and part == "space":
             if not rest:
                 return None
@@ -303,6 +314,8 @@ class Sweep:
     vectorize_seeds: int
     max_failures: int
     search: SearchSpec | None
+    # (algos, grid) blocks; a sweep without `parts` is the one block (algos, grid).
+    parts: list[tuple[list[str], dict[str, list[Any]]]] = field(default_factory=list)
     path: Path | None = None
     text: str = ""
     abbrev: dict[str, str] = field(default_factory=dict)
@@ -330,19 +343,24 @@ class Sweep:
         k = self.vectorize_seeds
         return [self.seeds[i:i + k] for i in range(0, len(self.seeds), k)]
 
-    def grid_points(self) -> list[dict[str, Any]]:
-        keys = list(self.grid)
+    def blocks(self) -> list[tuple[list[str], dict[str, list[Any]]]]:
+        return self.parts or [(self.algos, self.grid)]
+
+    def grid_points(self, grid: dict[str, list[Any]] | None = None) -> list[dict[str, Any]]:
+        grid = self.grid if grid is None else grid
+        keys = list(grid)
         return [dict(zip(keys, values, strict=True))
-                for values in itertools.product(*(self.grid[k] for k in keys))]
+                for values in itertools.product(*(grid[k] for k in keys))]
 
     def trials(self) -> list[Trial]:
-        """Every trial of a grid sweep (a search sweep's trials are sampled at run time)."""
+        """Every trial of a grid sweep (a search sweep's trials are sampled at run time), part
+        by part in the file's order."""
         if self.search is not None:
             return []
         out = []
-        for algo in self.algos:
-            for env in self.envs:
-                for point in self.grid_points():
+        for algos, grid in self.blocks():
+            for algo, env in itertools.product(algos, self.envs):
+                for point in self.grid_points(grid):
                     for group in self.seed_groups():
                         name, runs = naming.trial_names(algo, env, group, point, self.abbrev)
                         overrides = {**self.base_overrides(), **point}
@@ -360,7 +378,9 @@ class Sweep:
                 "steps": self.steps, "config": self.config, "grid": self.grid,
                 "resources": {"cpu": self.cpu, "gpu": self.gpu},
                 "storage": str(self.storage), "vectorize_seeds": self.vectorize_seeds,
-                "max_failures": self.max_failures, "search": search}
+                "max_failures": self.max_failures, "search": search,
+                **({"parts": [{"algos": a, "grid": g} for a, g in self.parts]}
+                   if self.parts else {})}
 
 
 def load(path: str | Path, cwd: Path | None = None, cluster: bool = False) -> Sweep:
@@ -392,21 +412,39 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
     from cprl import registry
     from cprl.envs import check_env_id
 
+    # `parts`: blocks of (algos, grid) sharing everything else; without it, the one block.
+    if model.parts is not None:
+        if model.algos is not None:
+            raise SweepError("parts", "give either `algos` (with `grid`) or `parts`, not both")
+        if "grid" in model.model_fields_set:
+            raise SweepError("grid", "with `parts`, each part has its own grid")
+        if model.search is not None:
+            raise SweepError("parts", "cannot be combined with `search`")
+        if not model.parts:
+            raise SweepError("parts", "must list at least one part")
+        blocks = [(f"parts[{i}].", part.algos, part.grid) for i, part in enumerate(model.parts)]
+    elif model.algos is None:
+        raise SweepError("algos", "required field is missing (or give `parts`)")
+    else:
+        blocks = [("", model.algos, model.grid)]
+    all_algos = list(dict.fromkeys(a for _, algos, _ in blocks for a in algos))
+
     if not _NAME.match(model.name) or model.name in (".", ".."):
         raise SweepError("name", f"must be 1-100 characters of A-Z a-z 0-9 . _ + - starting "
                                  f"with a letter or digit (it names a folder), got "
                                  f"{model.name!r}")
-    for field_name in ("algos", "envs", "seeds"):
-        values = getattr(model, field_name)
+    lists = [(f"{prefix}algos", algos) for prefix, algos, _ in blocks]
+    for field_name, values in [*lists, ("envs", model.envs), ("seeds", model.seeds)]:
         if not values:
             raise SweepError(field_name, "must list at least one value")
         for i, value in enumerate(values):
             if value in values[:i]:
                 raise SweepError(f"{field_name}[{i}]", f"duplicate value {value!r}")
-    for i, algo in enumerate(model.algos):
-        if algo not in registry.ALGOS:
-            raise SweepError(f"algos[{i}]", f"unknown algorithm {algo!r}; known: "
-                                            f"{', '.join(registry.ALGOS)}")
+    for field_name, algos in lists:
+        for i, algo in enumerate(algos):
+            if algo not in registry.ALGOS:
+                raise SweepError(f"{field_name}[{i}]", f"unknown algorithm {algo!r}; known: "
+                                                       f"{', '.join(registry.ALGOS)}")
     for i, env in enumerate(model.envs):
         try:
             check_env_id(env)
@@ -437,7 +475,7 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         except ConfigError as err:
             raise SweepError(where, _message(err, key)) from None
         try:  # the value on its own; cross-field errors wait for the full trial check
-            _make(model.algos[0], model.envs[0], model.seeds[0], model.steps,
+            _make(all_algos[0], model.envs[0], model.seeds[0], model.steps,
                   {**base, key: value}, cluster)
         except ConfigError as err:
             if err.field == key:
@@ -449,22 +487,27 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         _check_key(f"config.{key}", key)
         config[key] = check_value(f"config.{key}", key, value, {})
 
-    grid: dict[str, list[Any]] = {}
-    for key, values in model.grid.items():
-        where = f"grid.{key}"
-        _check_key(where, key)
-        if key in config:
-            raise SweepError(where, "is also fixed in `config`; set it in one place")
-        if not values:
-            raise SweepError(where, "must list at least one value")
-        _check_applies(where, key, model.algos)
-        coerced = []
-        for i, value in enumerate(values):
-            value = check_value(f"{where}[{i}]", key, value, config)
-            if value in coerced:
-                raise SweepError(f"{where}[{i}]", f"duplicate value {value!r}")
-            coerced.append(value)
-        grid[key] = coerced
+    parts: list[tuple[list[str], dict[str, list[Any]]]] = []
+    for prefix, algos, raw_grid in blocks:
+        grid: dict[str, list[Any]] = {}
+        for key, values in raw_grid.items():
+            where = f"{prefix}grid.{key}"
+            _check_key(where, key)
+            if key in config:
+                raise SweepError(where, "is also fixed in `config`; set it in one place")
+            if not values:
+                raise SweepError(where, "must list at least one value")
+            _check_applies(where, key, algos)
+            coerced = []
+            for i, value in enumerate(values):
+                value = check_value(f"{where}[{i}]", key, value, config)
+                if value in coerced:
+                    raise SweepError(f"{where}[{i}]", f"duplicate value {value!r}")
+                coerced.append(value)
+            grid[key] = coerced
+        parts.append((list(algos), grid))
+    grid = parts[0][1] if model.parts is None else {}
+    grid_keys = list(dict.fromkeys(k for _, g in parts for k in g))
 
     search = None
     if model.search is not None:
@@ -472,12 +515,13 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
 
     storage = Path(model.storage).expanduser()
     storage = ((cwd or Path.cwd()) / storage) if not storage.is_absolute() else storage
-    sweep = Sweep(name=model.name, algos=list(model.algos), envs=list(model.envs),
+    sweep = Sweep(name=model.name, algos=all_algos, envs=list(model.envs),
                   seeds=list(model.seeds), steps=model.steps, config=config, grid=grid,
                   cpu=float(model.resources.cpu), gpu=float(model.resources.gpu),
                   storage=Path(storage).resolve(), vectorize_seeds=model.vectorize_seeds,
                   max_failures=model.max_failures, search=search,
-                  abbrev=naming.abbreviations(list(grid) or list(search.space if search else [])))
+                  parts=parts if model.parts is not None else [],
+                  abbrev=naming.abbreviations(grid_keys or list(search.space if search else [])))
 
     # Every resolved trial config, as make_config sees it in the trial.
     if search is None:
@@ -486,15 +530,17 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         for trial in trials:
             for name in [trial.name, *trial.run_names]:
                 if name.lower() in names and names[name.lower()] is not trial:
-                    raise SweepError("grid", f"two trials get the same folder name {name!r}; "
-                                             f"use grid values that differ after "
-                                             f"filesystem-safe formatting")
+                    where = "parts" if sweep.parts else "grid"
+                    raise SweepError(where, f"two trials get the same folder name {name!r}; "
+                                            f"use grid values that differ after "
+                                            f"filesystem-safe formatting (or a trial is in "
+                                            f"two parts)")
                 names[name.lower()] = trial
             try:
                 _make(trial.algo, trial.env, trial.seeds[0], sweep.steps,
                       trial.config_overrides(), cluster)
             except ConfigError as err:
-                where = "grid" if trial.grid else "config"
+                where = ("parts" if sweep.parts else "grid") if trial.grid else "config"
                 raise SweepError(where, f"trial {trial.name}: {err}") from None
     else:
         for algo in sweep.algos:

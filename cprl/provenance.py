@@ -1,0 +1,120 @@
+"""provenance.json: what made a run folder (SPEC section 7, issue 18).
+
+One entry per attempt; a resume is a new attempt and appends one. An entry names the code (the
+git commit and whether tracked files had uncommitted changes, or, outside a checkout, the
+installed package version), the versions of the packages that shape the numbers, the CPU
+model, the thread count, the device and the start time. It never holds a host, user or path
+name, so a shipped folder can be published as it is.
+
+Floating-point kernels differ between CPU models, so two runs of one config are expected to
+match only on one commit, one set of versions and one CPU model.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+from cprl.logger import write_atomic
+
+FILE = "provenance.json"
+SCHEMA = 1
+PACKAGE = "cprl-harness"
+# The packages whose versions a rerun must match (SB3 is added for the reference runs).
+PACKAGES = ("torch", "numpy", "gymnasium", "mujoco", "ray")
+ENTRY_KEYS = ("recorded", "start_time", "start_step", "code", "versions", "cpu_model", "threads",
+              "device")
+
+
+class ProvenanceError(RuntimeError):
+    """provenance.json exists but cannot be read; nothing is overwritten."""
+
+
+def _git(root: Path, *args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                             timeout=20, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def code_version(root: Path | None = None) -> dict:
+    """The commit of the checkout the `cprl` package is imported from, and whether its tracked
+    files differ from it (untracked files, e.g. new results, do not make a tree dirty, as in
+    `git describe --dirty`). Outside a checkout: the installed package version."""
+    root = Path(root) if root is not None else Path(__file__).resolve().parent.parent
+    top = _git(root, "rev-parse", "--show-toplevel")
+    if top is not None and Path(top).resolve() == root.resolve():
+        commit = _git(root, "rev-parse", "HEAD")
+        status = _git(root, "status", "--porcelain", "--untracked-files=no")
+        if commit is not None and status is not None:
+            return {"git_commit": commit, "git_dirty": bool(status)}
+    try:
+        version = metadata.version(PACKAGE)
+    except metadata.PackageNotFoundError:
+        from cprl import __version__ as version
+    return {"git_commit": None, "git_dirty": None, "package_version": version}
+
+
+def package_versions(extra: tuple[str, ...] = ()) -> dict:
+    versions = {"python": platform.python_version()}
+    for name in (*PACKAGES, *extra):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def attempt(threads: int, device: str, start_step: int, extra_packages: tuple[str, ...] = (),
+            code_root: Path | None = None) -> dict:
+    """One attempt's entry, read off this process now."""
+    return {
+        "recorded": "at run time",
+        "start_time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "start_step": int(start_step),
+        "code": code_version(code_root),
+        "versions": package_versions(extra_packages),
+        "cpu_model": cpu_model(),
+        "threads": int(threads),
+        "device": str(device),
+    }
+
+
+def read(run_dir: Path) -> dict | None:
+    """The file's content, None when there is none. Raises ProvenanceError when unreadable."""
+    path = Path(run_dir) / FILE
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ProvenanceError(f"{path}: unreadable ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("attempts"), list):
+        raise ProvenanceError(f"{path}: no 'attempts' list")
+    return data
+
+
+def record(run_dir: Path, entry: dict, fresh: bool) -> None:
+    """Append `entry` to run_dir/provenance.json (`fresh`: the run starts over from step 0, so
+    the earlier attempts made nothing that is kept and the file starts anew)."""
+    data = None if fresh else read(run_dir)
+    if data is None:
+        data = {"schema": SCHEMA, "attempts": []}
+    data["attempts"].append(entry)
+    write_atomic(Path(run_dir) / FILE, json.dumps(data, indent=2) + "\n")
