@@ -9,9 +9,19 @@ One row per claim and task, per sweep that holds CPRL runs:
 - **bzip2.** CPRL's trajectories are the most compressible. The same interval on the bzip2
   size: per step on tasks that terminate (SPEC section 4: the total follows the episode
   length there), the total elsewhere.
-- **Bounds.** The InfoNCE bound converges to I_m and the KL bound (−KL) to I_n (Fig. D8).
-  The value is the seeds' mean of each run's final-window train.csv mean, minus the
-  constraint. "Converges" means within ±10% of |constraint|.
+- **Bounds.** The InfoNCE bound converges to I_m and the KL bound (−KL) to I_n (Fig. D8),
+  at every grid point of CPRL. The value is the seeds' mean of each run's final-window
+  train.csv mean, minus the constraint. "Converges" means within ±10% of |constraint|.
+- **Constraints (Fig. D7).** Where CPRL has a grid over I_n or I_m, each grid point that
+  differs from the default point (I_n = −5, I_m = −1.4) in one of them is compared with it by
+  the ratio of final returns, point / default: I_n = −1 **collapses** when the ratio's interval
+  lies below 0.5 (and fails to when it lies above); every other value **performs alike** when
+  the interval lies inside [0.8, 1.25] (and fails to when it lies outside). The `difference`
+  column holds that ratio.
+
+**Like with like.** The return, CoT and bzip2 rows compare each method at its default grid
+point (`analysis.grid_points`): in a sweep with a grid, "CPRL" is CPRL at I_n = −5, I_m = −1.4,
+never the grid points pooled.
 
 Every interval is a 95% percentile interval of a stratified bootstrap: in each replicate every
 method's seeds are drawn with replacement within that method (the stratum), and the statistic
@@ -31,13 +41,18 @@ import numpy as np
 import pandas as pd
 
 from analysis import stats
-from analysis.load import Results
+from analysis.grid_points import at_defaults, config_defaults, default_points, is_default
+from analysis.load import Results, format_value
 from analysis.style import display_name, is_reference, is_terminating
 from analysis.tables import decimals_for, fmt, sorted_sweeps, sorted_tasks
 
 COLUMNS = ["sweep", "claim", "task", "measure", "cprl", "other", "difference", "ci_low",
            "ci_high", "n_cprl", "n_other", "verdict", "shows"]
 BOUND_TOLERANCE = 0.10  # "converged": within 10% of |constraint|
+COLLAPSE_RATIO = 0.5  # Fig. D7: I_n = -1 "decreases to around 0": below half the default's
+ALIKE_RATIOS = (0.8, 1.25)  # "perform alike": the return ratio's equivalence margin
+COLLAPSES = {("I_n", -1.0)}  # the grid values the paper says collapse
+CONSTRAINT_KEYS = ("I_n", "I_m")
 HOLDS, FAILS, UNCLEAR = "holds", "fails", "cannot be told apart"
 
 
@@ -110,10 +125,21 @@ def _comparison_rows(sweep, frame, env, baselines, claim, column, measure, highe
 
 
 def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
-    """The bounds' final-window means against their constraints, CPRL runs of one task."""
+    """The bounds' final-window means against their constraints, CPRL runs of one task, one
+    pair of rows per grid point."""
     rows = []
     runs = [r for r in results.runs if r.sweep == sweep and r.algo == "cprl" and r.env == env
             and r.train is not None and r.status == "complete"]
+    values = {r.grid: r.grid_values for r in runs}
+    for grid in sorted(values, key=lambda g: (not is_default(values[g]), g)):  # default first
+        rows += _bound_rows_at(sweep, [r for r in runs if r.grid == grid], env, grid,
+                               final_window, reps, seed)
+    return rows
+
+
+def _bound_rows_at(sweep, runs, env, grid, final_window, reps, seed):
+    rows = []
+    where = f" at {grid.replace(',', ', ')}" if grid else ""
     for column, constraint, label, sign in (("nce", "I_m", "InfoNCE bound", 1.0),
                                             ("kl", "I_n", "KL bound (−KL)", -1.0)):
         values, levels = [], set()
@@ -125,7 +151,7 @@ def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
             values.append(sign * float(t.loc[mask, column].mean()))
             levels.add(float(r.config[constraint]))
         if not values or len(levels) != 1:
-            continue  # a grid over the constraint: Fig. D7/D8 show it, not one claim row
+            continue  # runs of one grid point share their constraints
         level = levels.pop()
         x = np.asarray(values)
         gap = x - level
@@ -135,7 +161,7 @@ def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
         verdict = HOLDS if (-band <= lo and hi <= band) else (
             FAILS if (lo > band or hi < -band) else UNCLEAR)
         met = "met" if x.mean() >= level else "broken"
-        rows.append([sweep, f"{label} converges to {constraint}", env,
+        rows.append([sweep, f"{label} converges to {constraint}{where}", env,
                      f"final-window train.csv mean − {constraint}", x.mean(), level,
                      gap.mean(), lo, hi, x.size, 0, verdict,
                      f"{label} {_text(x.mean(), 2)} against {constraint}: {level:g} (constraint "
@@ -144,13 +170,81 @@ def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
     return rows
 
 
-def claims_table(results: Results, finals: pd.DataFrame, final_window: float,
-                 reps: int = 10_000, seed: int = 0) -> pd.DataFrame:
-    used = finals[finals["used"]]
+def _ratio_verdict(lo: float, hi: float, collapse: bool) -> str:
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return UNCLEAR
+    if collapse:
+        return HOLDS if hi < COLLAPSE_RATIO else FAILS if lo >= COLLAPSE_RATIO else UNCLEAR
+    low, high = ALIKE_RATIOS
+    return (HOLDS if low <= lo and hi <= high else
+            FAILS if hi < low or lo > high else UNCLEAR)
+
+
+def _constraint_rows(sweep, frame, env, reps, seed):
+    """Fig. D7: each CPRL grid point one constraint away from the default point, against it
+    (ratio of the seed means of the final return, point / default)."""
+    part = frame[(frame["algo"] == "cprl") & (frame["env"] == env)]
+    values = {g: v for g, v in zip(part["grid"], part["grid_values"], strict=True)}
+    defaults = config_defaults()
     rows = []
-    for sweep in sorted_sweeps(used["sweep"]):
+    base = [g for g, v in values.items() if v and _differs(v, defaults) == []]
+    if not base:
+        return rows
+    x0 = _seed_values(part[part["grid"] == base[0]], "cprl", env, "final_return")
+    for key in CONSTRAINT_KEYS:
+        default = float(defaults[key])
+        for grid in sorted(values, key=lambda g, k=key: float(values[g].get(k, default))):
+            if _differs(values[grid], defaults) != [key]:
+                continue
+            value = float(values[grid][key])
+            x = _seed_values(part[part["grid"] == grid], "cprl", env, "final_return")
+            if x.size == 0 or x0.size == 0:
+                continue
+            collapse = (key, value) in COLLAPSES
+            draws = bootstrap_seed_means([x, x0], reps, seed)
+            ratio = x.mean() / x0.mean() if x0.mean() > 0 else math.nan
+            lo, hi = ((_interval(draws[:, 0] / draws[:, 1])) if (draws[:, 1] > 0).all()
+                      else (math.nan, math.nan))
+            verdict = _ratio_verdict(lo, hi, collapse)
+            this, that = f"{key} = {value:g}", f"{key} = {default:g}"
+            if collapse:
+                claim = f"{this} collapses (return < {COLLAPSE_RATIO:g}× {that}'s)"
+            else:
+                claim = (f"{this} performs like {that} (return ratio in "
+                         f"[{ALIKE_RATIOS[0]:g}, {ALIKE_RATIOS[1]:g}])")
+            ratio_text = ("undefined (the default's mean return is not positive in every "
+                          "replicate)" if not math.isfinite(lo) else
+                          f"{_text(ratio, 2)} [{_text(lo, 2)}, {_text(hi, 2)}]")
+            rows.append([sweep, claim, env, f"final return, ratio ({this}) / ({that})",
+                         x0.mean(), x.mean(), ratio, lo, hi, x0.size, x.size, verdict,
+                         f"{this}: {_text(x.mean())} vs {that}: {_text(x0.mean())}; ratio "
+                         f"{ratio_text} ({x.size} vs {x0.size} seeds)"])
+    return rows
+
+
+def _differs(values: dict, defaults: dict) -> list[str]:
+    """The keys of a grid point whose values are not SPEC's defaults."""
+    return [k for k, v in values.items()
+            if k not in defaults or format_value(v) != format_value(defaults[k])]
+
+
+def claims_table(results: Results, finals: pd.DataFrame, final_window: float,
+                 reps: int = 10_000, seed: int = 0,
+                 notes: list[str] | None = None) -> pd.DataFrame:
+    all_used = finals[finals["used"]]
+    grid_values = {r.run_id: r.grid_values for r in results.runs}
+    all_used = all_used.assign(grid_values=[grid_values.get(i, {}) for i in all_used["run_id"]])
+    points = default_points(results)
+    missing = sorted({f"{a} on {e} (sweep {s or '(none)'})" for (s, a, e), g in points.items()
+                      if g is None})
+    if missing and notes is not None:
+        notes.append("claims: no grid point at SPEC's defaults, so no return/CoT/bzip2 claim "
+                     "rows, for " + "; ".join(missing))
+    used = at_defaults(all_used, points)
+    rows = []
+    for sweep in sorted_sweeps(all_used["sweep"]):
         frame = used[used["sweep"] == sweep]
-        if "cprl" not in set(frame["algo"]):
+        if "cprl" not in set(all_used.loc[all_used["sweep"] == sweep, "algo"]):
             continue
         baselines = sorted(a for a in set(frame["algo"]) if a != "cprl" and not is_reference(a))
         for env in sorted_tasks(frame["env"]):
@@ -167,8 +261,11 @@ def claims_table(results: Results, finals: pd.DataFrame, final_window: float,
             rows += _comparison_rows(sweep, frame, env, baselines,
                                      "CPRL's bzip2 size is the smallest", column, measure,
                                      False, reps, seed)
-        for env in sorted_tasks(frame["env"]):
+        whole = all_used[all_used["sweep"] == sweep]
+        for env in sorted_tasks(whole["env"]):
             rows += _bound_rows(sweep, results, env, final_window, reps, seed)
+        for env in sorted_tasks(whole["env"]):
+            rows += _constraint_rows(sweep, whole, env, reps, seed)
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
@@ -194,7 +291,10 @@ def claims_note(reps: int, seed: int, final_window: float) -> str:
             f"fails: the whole interval on the claim's side / the other side; otherwise the data "
             f"cannot tell. Bounds: converged when the interval lies within "
             f"±{BOUND_TOLERANCE:.0%} of |constraint|. bzip2 uses bytes per step on tasks that "
-            f"terminate.")
+            f"terminate. Where a sweep has a grid, each method is its point at SPEC's defaults "
+            f"(CPRL: I_n −5, I_m −1.4); the constraint rows (Fig. D7) compare grid points by "
+            f"the ratio of final returns: a collapse below {COLLAPSE_RATIO:g}×, alike inside "
+            f"[{ALIKE_RATIOS[0]:g}, {ALIKE_RATIOS[1]:g}].")
 
 
 def write_claims(table: pd.DataFrame, folder: Path, note: str) -> list[Path]:

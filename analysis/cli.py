@@ -19,6 +19,7 @@ import pandas as pd
 
 from analysis import claims as claims_mod
 from analysis import figures as figs
+from analysis import provenance as prov
 from analysis import tables as tabs
 from analysis import video
 from analysis.html import build_html
@@ -130,8 +131,15 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
               ("bzip2 table per step", lambda: tabs.bz2_table(finals, options, per_step=True)),
               ("bzip2 table per step (actions)",
                lambda: tabs.bz2_table(finals, options, True, per_step=True))]
+    unreadable = [r.run_id for r in results.runs if r.provenance_problem]
+    if unreadable:
+        notes.append(f"{len(unreadable)} run(s) have an unreadable provenance.json and are "
+                     "listed without provenance: " + ", ".join(unreadable))
     for label, make in makers:
         kind = guarded(label, make)
+        if kind is not None:  # the note under each sweep's table when its runs differ
+            guarded(f"{label} provenance note",
+                    lambda k=kind: prov.annotate_kind(k, results, finals))
         if kind is not None and guarded(label, lambda k=kind: tabs.write_table(k, table_dir)):
             kinds.append(kind)
             notes += [n for n in kind.notes if n.startswith("sweep ")]
@@ -143,7 +151,15 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
     if claims is not None:
         note = claims_mod.claims_note(args.bootstrap_reps, args.bootstrap_seed,
                                       args.final_window)
-        guarded("claims table", lambda: claims_mod.write_claims(claims, table_dir, note))
+        written = guarded("claims table", lambda: claims_mod.write_claims(claims, table_dir,
+                                                                          note))
+        # Claims compare this harness's methods (reference runs aside) within each sweep.
+        claim_notes = guarded("claims provenance note", lambda: prov.sweep_notes(
+            prov.runs_of_sweeps(results, finals, set(claims["sweep"]), references=False)))
+        if written and claim_notes:
+            guarded("claims provenance note",
+                    lambda: prov.append_note(table_dir / "claims.md", claim_notes))
+            note = " ".join([note, *prov.note_lines(claim_notes)])
         summaries.append(("The paper's claims at this scale", note,
                           ["sweep", "claim", "task", "measure", "what this scale shows",
                            "verdict"],
@@ -152,17 +168,34 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
     reference = guarded("reference comparison", lambda: claims_mod.reference_table(
         results, args.bootstrap_reps, args.bootstrap_seed))
     if reference is not None and not reference.empty:
-        guarded("reference comparison", lambda: claims_mod.write_reference(reference,
-                                                                           table_dir))
+        written = guarded("reference comparison",
+                          lambda: claims_mod.write_reference(reference, table_dir))
+        # The reference table compares the complete runs of both implementations per sweep.
+        reference_notes = guarded("reference provenance note", lambda: prov.sweep_notes(
+            prov.runs_of_sweeps(results, None, set(reference["sweep"]),
+                                algos=set(reference["ours"]) | set(reference["reference"]),
+                                complete_only=True)))
+        if written and reference_notes:
+            guarded("reference provenance note",
+                    lambda: prov.append_note(table_dir / "reference.md", reference_notes))
         summaries.append((
             "Our methods against their reference implementations",
-            f"Per run: mean return of its last {claims_mod.LAST_EVALS} evaluations; seeds' "
-            "mean; ratio ours / reference [95% stratified-bootstrap CI].",
+            " ".join([f"Per run: mean return of its last {claims_mod.LAST_EVALS} evaluations; "
+                      "seeds' mean; ratio ours / reference [95% stratified-bootstrap CI].",
+                      *prov.note_lines(reference_notes or {})]),
             ["sweep", "task", "ours", "reference", "ratio [95% CI]", "verdict"],
             [[r.sweep, r.task, f"{r.ours} {r.ours_mean:.1f} (n={r.n_ours})",
               f"{r.reference} {r.reference_mean:.1f} (n={r.n_reference})",
               f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]",
               f"{r.verdict} ({r.target})"] for r in reference.itertuples()], "reference"))
+
+    # What made the runs: tables/provenance.{md,csv} and a section of report.html.
+    provenance_html = ""
+    provenance = guarded("provenance table", lambda: prov.provenance_table(results))
+    if provenance is not None and guarded(
+            "provenance table", lambda: prov.write_provenance(provenance, results, table_dir)):
+        provenance_html = guarded("provenance table",
+                                  lambda: prov.to_html(provenance, results)) or ""
 
     fig_options = figs.FigureOptions(d4_actuators=args.d4_actuators,
                                      d4_episode=args.d4_episode, d4_steps=args.d4_steps)
@@ -211,7 +244,8 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
     settings["gait animations"] = ("off (--no-video)" if args.no_video else
                                    video.describe(video.GaitOptions()))
     page = build_html(results, finals, kinds, made, notes, ["report.html", *files], settings,
-                      summaries, gaits_html=gaits.html if gaits is not None else "")
+                      summaries, gaits_html=gaits.html if gaits is not None else "",
+                      provenance_html=provenance_html)
     (work / "report.html").write_text(page, encoding="utf-8")
     if gaits is not None:
         gaits.save_cache(work)

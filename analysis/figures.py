@@ -25,6 +25,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 from analysis import stats  # noqa: E402
+from analysis.grid_points import at_defaults, config_defaults, default_points  # noqa: E402
 from analysis.load import LoadError, Results, Run, format_value, load_actions  # noqa: E402
 from analysis.style import (  # noqa: E402
     ABLATION_ALGOS,
@@ -198,9 +199,11 @@ def fig_d2(results: Results, folder: Path) -> FigureSet:
 
 
 def fig_d6(results: Results, folder: Path) -> FigureSet:
-    """Fig. D6: CPRL vs Non-InfoNCE vs Non-CP learning curves, per sweep holding an ablation."""
+    """Fig. D6: CPRL vs Non-InfoNCE vs Non-CP learning curves, per sweep holding an ablation.
+    Each method at its default grid point: a sweep that also holds Fig. D7's grid compares
+    the default CPRL (I_n -5, I_m -1.4) with the ablations, never every grid point."""
     out = FigureSet()
-    evals = results.evals
+    evals = at_defaults(results.evals, default_points(results))
     found = False
     for sweep in sorted_sweeps(evals["sweep"]):
         part = evals[(evals["sweep"] == sweep) & evals["algo"].isin(ABLATION_ALGOS)]
@@ -570,8 +573,95 @@ def fig_d7(results: Results, finals: pd.DataFrame, folder: Path) -> FigureSet:
             f"Sensitivity to {', '.join(keys)} ({method_label(algo, '')}, {env}, sweep "
             f"{sweep_label(sweep)}): learning curves per grid point, and the final return "
             "per grid point (mean over seeds)."))
+    out.figures += fig_d7_constraints(results, finals, folder).figures
     if not out.figures:
         out.notes.append("Fig. D7: no (sweep, algo, task) has two or more grid points")
+    return out
+
+
+D7_KEYS = ("I_m", "I_n")  # the paper's panels: left I_m, right I_n
+
+
+def d7_slices(results: Results, sweep: str, algo: str, env: str) -> dict[str, list]:
+    """The paper's D7 layout reads a grid one constraint at a time: for each of I_m and I_n,
+    the grid points whose other varying keys sit at SPEC's defaults, as (value, grid label)
+    sorted by value; only keys with two or more such points."""
+    keys = results.grid_keys.get((sweep, algo, env), [])
+    defaults = config_defaults()
+    points = {r.grid: r.grid_values for r in results.runs
+              if (r.sweep, r.algo, r.env) == (sweep, algo, env)}
+    out = {}
+    for key in D7_KEYS:
+        if key not in keys:
+            continue
+        line = [(float(v[key]), g) for g, v in points.items()
+                if all(format_value(v[k]) == format_value(defaults.get(k))
+                       for k in keys if k != key)]
+        if len(line) >= 2:
+            out[key] = sorted(line)
+    return out
+
+
+def fig_d7_constraints(results: Results, finals: pd.DataFrame, folder: Path,
+                       reps: int = 10_000, seed: int = 0) -> FigureSet:
+    """Fig. D7 in the paper's layout, per (sweep, algo, task) with a grid over I_m or I_n:
+    one row per constraint, learning curves per value (mean ± SE over seeds) on the left and
+    the final return against the value on the right (seeds' mean with its 95% percentile
+    bootstrap interval over seeds; the seeds as dots)."""
+    out = FigureSet()
+    evals = results.evals
+    used = finals[finals["used"]]
+    for (sweep, algo, env), _ in sorted(results.grid_keys.items(), key=_group_key):
+        slices = d7_slices(results, sweep, algo, env)
+        if not slices:
+            continue
+        part = evals[(evals["sweep"] == sweep) & (evals["algo"] == algo)
+                     & (evals["env"] == env)]
+        cell = used[(used["sweep"] == sweep) & (used["algo"] == algo) & (used["env"] == env)]
+        with mpl.rc_context(MPL_RC):
+            fig = Figure(figsize=(11.0, 3.9 * len(slices)), layout="constrained")
+            axes = np.atleast_2d(fig.subplots(len(slices), 2, squeeze=False,
+                                              width_ratios=(1.4, 1)))
+        cmap = matplotlib.colormaps["viridis"]
+        for (ax_curve, ax_final), (key, line) in zip(axes, slices.items(), strict=True):
+            xs, means, los, his = [], [], [], []
+            for k, (value, grid) in enumerate(line):
+                style = {"color": cmap(k / max(1, len(line) - 1) * 0.9),
+                         "linestyle": LINESTYLES[k % 2]}
+                _plot_curve(ax_curve, part[part["grid"] == grid], "return_mean",
+                            f"{key} = {value:g}", style)
+                x = cell.loc[cell["grid"] == grid, "final_return"].to_numpy(float)
+                x = x[np.isfinite(x)]
+                if x.size:
+                    lo, hi = stats.stratified_bootstrap_ci([x], np.mean, reps, seed=seed)
+                    xs.append(value), means.append(x.mean()), los.append(lo), his.append(hi)
+                    ax_final.scatter(np.full(x.size, value), x, s=12, color=style["color"],
+                                     alpha=0.6, zorder=2)
+            if xs:
+                m, lo, hi = (np.asarray(v) for v in (means, los, his))
+                ax_final.errorbar(xs, m, yerr=[m - lo, hi - m], color="black", marker="o",
+                                  capsize=4, lw=1.2, zorder=3, label="mean, 95% CI")
+                ax_final.legend(fontsize=8)
+            ax_curve.set_xlabel(STEP_LABEL)
+            ax_curve.set_ylabel(RETURN_LABEL)
+            ax_curve.set_title(f"{_axis_label(key)}: learning curves (± SE)")
+            ax_curve.legend(fontsize=8)
+            _sci_steps(ax_curve)
+            ax_final.set_xticks([v for v, _ in line], [f"{v:g}" for v, _ in line])
+            ax_final.set_xlabel(_axis_label(key))
+            ax_final.set_ylabel("Final return")
+            ax_final.set_title(f"Final return against {key}")
+        fig.suptitle(f"Information constraints of {method_label(algo, '')} on {env}, sweep "
+                     f"{sweep_label(sweep)}")
+        out.figures.append(_save(
+            fig, folder,
+            f"fig_d7_constraints_{safe_name(sweep)}_{safe_name(algo)}_{safe_name(env)}",
+            "Fig. D7",
+            f"The paper's Fig. D7 layout ({method_label(algo, '')}, {env}, sweep "
+            f"{sweep_label(sweep)}): one row per constraint ({', '.join(slices)}), the other "
+            "at its default. Left: learning curves per value, mean ± SE over seeds. Right: "
+            "final return per value, the seeds (dots) and their mean with a 95% percentile "
+            f"bootstrap interval ({reps} replicates, seed {seed})."))
     return out
 
 

@@ -129,9 +129,10 @@ def seeds_per_cell(results: Results, finals: pd.DataFrame) -> list[list[str]]:
 def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
                figures: list[FigureFile], notes: list[str], files: list[str],
                settings: dict[str, str], summaries: list | None = None,
-               gaits_html: str = "") -> str:
+               gaits_html: str = "", provenance_html: str = "") -> str:
     """`summaries`: (title, note, headers, rows, id) tables of single findings, such as the
-    claims table, shown before the method × task tables; `gaits_html`: the gait section."""
+    claims table, shown before the method × task tables; `gaits_html`: the gait section;
+    `provenance_html`: what made the runs (analysis/provenance.py), after the tables."""
     runs = results.runs_table
     n_complete = int((runs["status"] == "complete").sum())
     n_progress = int((runs["status"] == "in progress").sum())
@@ -186,6 +187,10 @@ def build_html(results: Results, finals: pd.DataFrame, tables: list[TableKind],
                          "No data for this table.</p>")
         for t in kind.sections:
             parts.append(_result_table(kind, t))
+
+    # --- what made the runs (analysis/provenance.py), already HTML
+    if provenance_html:
+        parts.append(provenance_html)
 
     # --- figures
     parts.append('<h2 id="figures">Figures</h2>')

@@ -1,11 +1,11 @@
 """Find every run below a folder and join its SPEC section 7 files into tidy tables.
 
 A *run folder* is any folder, at any depth, that holds both `config.json` and `eval.csv`
-(`train.csv` and `trajectories.npz` are optional: a run in progress may lack them). Only
-these four files are ever opened. Ray's own files (`result.json`, `params.json`,
-`progress.csv`, `events.out.tfevents*`, `experiment_state*.json`, `tuner.pkl`,
-`basic-variant-state*.json`) and `checkpoint/` folders are never read, and hidden folders
-and `checkpoint*/` folders are not even entered.
+(`train.csv`, `trajectories.npz` and `provenance.json` are optional: a run in progress or
+one written before 2026-12-17 may lack them). Only these five files are ever opened. Ray's
+own files (`result.json`, `params.json`, `progress.csv`, `events.out.tfevents*`,
+`experiment_state*.json`, `tuner.pkl`, `basic-variant-state*.json`) and `checkpoint/`
+folders are never read, and hidden folders and `checkpoint*/` folders are not even entered.
 
 Keys of a run:
 
@@ -20,7 +20,8 @@ Keys of a run:
   "I_m=-1.4,I_n=-5.0" (keys sorted). "" when nothing varies.
 
 Damage is contained per run: a bad config.json or eval.csv skips that run with a reason; a
-cut-off last line or a malformed row of a CSV is dropped with a note; nothing is guessed.
+cut-off last line or a malformed row of a CSV is dropped with a note; an unreadable
+provenance.json leaves the run without provenance, with a note; nothing is guessed.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ EVAL_COLUMNS = ("step", "return_mean", "return_std", "length_mean", "cot_mean", 
 PER_STEP_COLUMNS = ("bz2_bytes_per_step", "bz2_action_bytes_per_step")
 TRAIN_COLUMNS = ("step", "critic_loss", "actor_loss", "kl", "nce", "alpha", "beta",
                  "entropy_coef", "sps")
-RUN_FILES = ("config.json", "eval.csv", "train.csv", "trajectories.npz")
+RUN_FILES = ("config.json", "eval.csv", "train.csv", "trajectories.npz", "provenance.json")
+PROVENANCE_FILE = "provenance.json"
 # Config keys that never define a grid point: the seed itself and bookkeeping.
 NOT_GRID_KEYS = frozenset({
     "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
@@ -79,6 +81,15 @@ class Run:
     notes: list[str] = field(default_factory=list)
     grid: str = ""
     grid_values: dict[str, Any] = field(default_factory=dict)
+    # provenance.json (SPEC section 7): the parsed file, None when absent or unreadable;
+    # `provenance_problem` says why an existing file could not be used ("" otherwise).
+    provenance: dict[str, Any] | None = None
+    provenance_problem: str = ""
+
+    @property
+    def attempts(self) -> list[dict[str, Any]]:
+        """The provenance.json entries, one per attempt ([] without provenance)."""
+        return list(self.provenance["attempts"]) if self.provenance is not None else []
 
     @property
     def last_step(self) -> float:
@@ -266,6 +277,30 @@ def _read_config(path: Path) -> dict[str, Any]:
     return data
 
 
+def read_provenance(folder: Path) -> tuple[dict[str, Any] | None, str]:
+    """(the parsed provenance.json or None, the problem when it exists but is unusable).
+
+    Usable: a JSON object whose `attempts` is a non-empty list of objects. Missing: (None, "").
+    """
+    path = folder / PROVENANCE_FILE
+    if not path.is_file():
+        return None, ""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8", errors="replace"))
+    except OSError as err:
+        return None, f"{PROVENANCE_FILE}: cannot read ({err.strerror or err})"
+    except json.JSONDecodeError as err:
+        return None, f"{PROVENANCE_FILE}: invalid JSON (line {err.lineno}: {err.msg})"
+    attempts = data.get("attempts") if isinstance(data, dict) else None
+    if not isinstance(attempts, list):
+        return None, f"{PROVENANCE_FILE}: no 'attempts' list"
+    if not attempts:
+        return None, f"{PROVENANCE_FILE}: no attempts"
+    if not all(isinstance(a, dict) for a in attempts):
+        return None, f"{PROVENANCE_FILE}: an attempt is not a JSON object"
+    return data, ""
+
+
 def _status(evals: pd.DataFrame, config: dict[str, Any]) -> tuple[str, float, list[str]]:
     """(status, total_steps, notes). A run is complete when no further evaluation is due:
     last eval step > steps - eval_every. Otherwise it is in progress (or was stopped)."""
@@ -312,12 +347,15 @@ def load_run(root: Path, folder: Path) -> Run:
         notes.append("no train.csv")
     traj = folder / "trajectories.npz"
     status, total, status_notes = _status(evals.frame, config)
+    provenance, problem = read_provenance(folder)
+    if problem:
+        notes.append(f"{problem}; the run is listed without provenance")
     return Run(
         run_id=run_id, path=folder, sweep=_sweep_name(root, folder, config),
         algo=config["algo"].strip(), env=config["env"].strip(), seed=int(config["seed"]),
         config=config, evals=evals.frame, train=train,
         trajectories=traj if traj.is_file() else None, status=status, total_steps=total,
-        notes=status_notes + notes,
+        notes=status_notes + notes, provenance=provenance, provenance_problem=problem,
     )
 
 

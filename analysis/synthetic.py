@@ -56,17 +56,40 @@ def _csv_text(columns, rows) -> str:
     return buffer.getvalue()
 
 
+def provenance_entry(commit: str | None = "0" * 40, dirty: bool | None = False,
+                     torch: str | None = "2.13.0+cpu", mujoco: str | None = "4.1.0",
+                     gymnasium: str | None = "1.4.0", cpu: str | None = "Made-up CPU @ 2.0GHz",
+                     threads: int = 1, start_step: int = 0, recorded: str = "at run time",
+                     **versions) -> dict:
+    """One provenance.json attempt in `cprl.provenance`'s layout (made-up values; `versions`
+    adds or overrides package versions, e.g. `**{"stable-baselines3": "2.9.2"}`)."""
+    code = ({"git_commit": commit, "git_dirty": dirty} if commit is not None
+            else {"git_commit": None, "git_dirty": None, "package_version": "0.1.0"})
+    return {"recorded": recorded, "start_time": "2026-12-17T10:00:00+00:00",
+            "start_step": start_step, "code": code,
+            "versions": {"python": "3.12.3", "torch": torch, "numpy": "2.3.4",
+                         "gymnasium": gymnasium, "mujoco": mujoco, "ray": "2.52.0",
+                         **versions},
+            "cpu_model": cpu, "threads": threads, "device": "cpu"}
+
+
 def write_run(folder: Path, algo: str, env: str, seed: int, steps: int = 20_000,
               eval_every: int = 2000, log_every: int = 500, upto: int | None = None,
               episodes: int = 2, episode_len: int = 60, old_format: bool = False,
-              **overrides) -> Path:
+              provenance: list[dict] | dict | None = None, **overrides) -> Path:
     """Write one run folder. `upto` < steps makes a run in progress (rows up to `upto`).
-    `old_format`: eval.csv without the per-step bzip2 columns (files from before 2026-12-16)."""
+    `old_format`: eval.csv without the per-step bzip2 columns (files from before 2026-12-16).
+    `provenance`: the attempt(s) of its provenance.json (see `provenance_entry`); none is
+    written without it."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     config = base_config(algo, env, seed, steps, eval_every=eval_every, log_every=log_every,
                          **overrides)
     (folder / "config.json").write_text(json.dumps(config, indent=2))
+    if provenance is not None:
+        attempts = [provenance] if isinstance(provenance, dict) else list(provenance)
+        (folder / "provenance.json").write_text(
+            json.dumps({"schema": 1, "attempts": attempts}, indent=2) + "\n")
     rng = _rng(algo, env, seed, config.get("I_m"), config.get("I_n"))
     last = steps if upto is None else upto
     level = LEVEL.get(algo, 0.6) * SCALE.get(env, 1000.0)

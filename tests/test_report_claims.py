@@ -173,3 +173,130 @@ def test_reference_runs_are_named_by_the_check_and_kept_by_restart(tmp_path):
     assert [p.name for p, _ in reference_runs(sweep)] == ["sb3_sac_Hopper-v5_s0"]
     assert discard(sweep) == 1
     assert ref.is_dir() and not trial.exists()
+
+
+# ----------------------------------------------------------------------------- a grid sweep
+
+GRID = [(-5.0, -1.4), (-1.0, -1.4), (-10.0, -1.4), (-5.0, -1.0), (-5.0, -2.0)]  # (I_n, I_m)
+
+
+def _grid_sweep(root, seeds=(0, 1, 2), points=GRID, others=("non_infonce", "non_cp", "sac")):
+    """sweeps/repro_ablations.yaml's layout with synthetic files: CPRL over its I_n and I_m
+    grid points, its ablations and SAC, 3 seeds each."""
+    sweep = root / "repro_ablations"
+    for s in seeds:
+        for i_n, i_m in points:
+            write_run(sweep / f"cprl_Walker2d-v5_s{s}_In{i_n}_Im{i_m}", "cprl", "Walker2d-v5",
+                      s, I_n=i_n, I_m=i_m)
+        for algo in others:
+            write_run(sweep / f"{algo}_Walker2d-v5_s{s}", algo, "Walker2d-v5", s)
+    return sweep
+
+
+def _final_from_eval_csv(run_dir) -> float:
+    """Table D2's final score, recomputed from eval.csv: runs this short (T <= 300k) average
+    their evaluations over the last 10% of T."""
+    config = json.loads((run_dir / "config.json").read_text())
+    evals = pd.read_csv(run_dir / "eval.csv")
+    return float(evals.loc[evals["step"] > 0.9 * config["steps"], "return_mean"].mean())
+
+
+def _claims_of(root):
+    results = load_results(root)
+    finals = run_finals(results, Options())
+    return claims.claims_table(results, finals, 300_000, reps=2000, seed=0)
+
+
+def test_claims_compare_the_default_cprl_point_alone_not_the_grid_pooled(tmp_path):
+    sweep = _grid_sweep(tmp_path)
+    table = _claims_of(tmp_path)
+    row = table[table["claim"] == "CPRL's return ≥ SAC's"].iloc[0]
+    cprl = np.array([_final_from_eval_csv(sweep / f"cprl_Walker2d-v5_s{s}_In-5.0_Im-1.4")
+                     for s in range(3)])
+    sac = np.array([_final_from_eval_csv(sweep / f"sac_Walker2d-v5_s{s}") for s in range(3)])
+    assert row.n_cprl == 3  # 3 seeds of one grid point, not the 15 runs of the grid
+    assert row.cprl == pytest.approx(cprl.mean())
+    assert row.difference == pytest.approx(cprl.mean() - sac.mean())
+    # every comparison row (return, CoT, bzip2) uses the 3 default runs
+    comparisons = table[table["measure"].isin(["final return", "CoT (J/m)",
+                                               "bzip2 bytes per step"])]
+    assert set(comparisons["n_cprl"]) == {3}
+    assert {"CPRL's return ≥ Non-InfoNCE's", "CPRL's return ≥ Non-CP's"} <= set(table["claim"])
+
+
+def _ratio_interval(x, x0, reps=2000, seed=0):
+    """The bootstrap of claims.bootstrap_seed_means, written out: seeds resampled within each
+    group, the ratio of the replicate means."""
+    rng = np.random.default_rng(seed)
+    a = x[rng.integers(0, x.size, size=(reps, x.size))].mean(axis=1)
+    b = x0[rng.integers(0, x0.size, size=(reps, x0.size))].mean(axis=1)
+    return np.quantile(a / b, [0.025, 0.975])
+
+
+def test_constraint_claims_against_an_independent_computation_from_eval_csv(tmp_path):
+    sweep = _grid_sweep(tmp_path)
+    table = _claims_of(tmp_path)
+
+    def finals(i_n, i_m):
+        return np.array([_final_from_eval_csv(sweep / f"cprl_Walker2d-v5_s{s}_In{i_n}_Im{i_m}")
+                         for s in range(3)])
+
+    default = finals(-5.0, -1.4)
+    expected = {"I_n = -1 collapses (return < 0.5× I_n = -5's)": (finals(-1.0, -1.4), True),
+                "I_n = -10 performs like I_n = -5 (return ratio in [0.8, 1.25])":
+                    (finals(-10.0, -1.4), False),
+                "I_m = -1 performs like I_m = -1.4 (return ratio in [0.8, 1.25])":
+                    (finals(-5.0, -1.0), False),
+                "I_m = -2 performs like I_m = -1.4 (return ratio in [0.8, 1.25])":
+                    (finals(-5.0, -2.0), False)}
+    rows = table[table["measure"].str.startswith("final return, ratio")]
+    assert set(rows["claim"]) == set(expected)
+    for claim, (x, collapse) in expected.items():
+        row = rows[rows["claim"] == claim].iloc[0]
+        lo, hi = _ratio_interval(x, default)
+        assert row.difference == pytest.approx(x.mean() / default.mean())
+        assert (row.ci_low, row.ci_high) == pytest.approx((lo, hi))
+        if collapse:
+            want = "holds" if hi < 0.5 else "fails" if lo >= 0.5 else "cannot be told apart"
+        else:
+            want = ("holds" if 0.8 <= lo and hi <= 1.25 else
+                    "fails" if hi < 0.8 or lo > 1.25 else "cannot be told apart")
+        assert row.verdict == want
+    # the synthetic I_n = -1 runs sit at a tenth of the default's level: a collapse
+    assert rows[rows["claim"].str.contains("collapses")].iloc[0].verdict == "holds"
+
+
+def test_constraint_alike_rule_fails_and_collapse_rule_fails_on_hand_cases():
+    assert claims._ratio_verdict(0.1, 0.4, collapse=True) == claims.HOLDS
+    assert claims._ratio_verdict(0.6, 0.9, collapse=True) == claims.FAILS
+    assert claims._ratio_verdict(0.3, 0.7, collapse=True) == claims.UNCLEAR
+    assert claims._ratio_verdict(0.85, 1.2, collapse=False) == claims.HOLDS
+    assert claims._ratio_verdict(0.5, 0.7, collapse=False) == claims.FAILS
+    assert claims._ratio_verdict(1.3, 1.6, collapse=False) == claims.FAILS
+    assert claims._ratio_verdict(0.7, 1.1, collapse=False) == claims.UNCLEAR
+    assert claims._ratio_verdict(float("nan"), 1.0, collapse=False) == claims.UNCLEAR
+
+
+def test_bounds_are_checked_at_every_grid_point_against_its_own_constraint(tmp_path):
+    _grid_sweep(tmp_path)
+    table = _claims_of(tmp_path)
+    bounds = table[table["claim"].str.contains("converges")]
+    assert len(bounds) == 2 * len(GRID)
+    for i_n, i_m in GRID:
+        at = f"at I_m={i_m}, I_n={i_n}"
+        nce = bounds[bounds["claim"] == f"InfoNCE bound converges to I_m {at}"].iloc[0]
+        kl = bounds[bounds["claim"] == f"KL bound (−KL) converges to I_n {at}"].iloc[0]
+        assert nce.other == i_m and kl.other == i_n
+    # the default point's rows come first
+    assert bounds.iloc[0].claim.endswith("at I_m=-1.4, I_n=-5.0")
+
+
+def test_a_grid_without_the_default_point_gives_no_comparison_rows_and_says_so(tmp_path):
+    _grid_sweep(tmp_path, points=[(-1.0, -1.4), (-10.0, -1.4)], others=("sac",))
+    results = load_results(tmp_path)
+    notes: list[str] = []
+    table = claims.claims_table(results, run_finals(results, Options()), 300_000, reps=500,
+                                notes=notes)
+    assert not (table["measure"] == "final return").any()
+    assert any("no grid point at SPEC's defaults" in n and "cprl on Walker2d-v5" in n
+               for n in notes)

@@ -64,7 +64,9 @@ def test_d7_variants_are_drawn(tmp_path, monkeypatch):
     made = figs.fig_d7(results, finals, tmp_path / "out")
     assert calls == ["_d7_heat_map", "_d7_scatter"]  # ablation_In: full grid; tune: sparse
     names = sorted(f.name for f in made.figures)
-    assert names == ["fig_d7_sensitivity_ablation_In_cprl_Walker2d-v5",
+    # the paper's layout only where the grid has a line through the defaults (not the search)
+    assert names == ["fig_d7_constraints_ablation_In_cprl_Walker2d-v5",
+                     "fig_d7_sensitivity_ablation_In_cprl_Walker2d-v5",
                      "fig_d7_sensitivity_tune_cprl_Walker2d-v5"]
     for f in made.figures:
         assert mpimg.imread(f.png).shape[1] > 800 and f.pdf.stat().st_size > 1000
@@ -107,3 +109,42 @@ def test_grid_sort_key_is_numeric():
     assert grid_sort_key("I_n=-10.0") == (("I_n", 0, -10.0, ""),)
     assert sorted(["I_n=-1.0", "I_n=-10.0", "I_n=-5.0"], key=grid_sort_key) == [
         "I_n=-10.0", "I_n=-5.0", "I_n=-1.0"]
+
+
+def _cross_grid(root):
+    """Fig. D7's grid as sweeps/repro_ablations.yaml runs it: a line of I_n values and a line
+    of I_m values through the default point, plus the ablations."""
+    for seed in (0, 1, 2):
+        for i_n, i_m in ((-5.0, -1.4), (-1.0, -1.4), (-10.0, -1.4), (-5.0, -1.0), (-5.0, -2.0)):
+            write_run(root / "abl" / f"cprl_s{seed}_{i_n}_{i_m}", "cprl", "Walker2d-v5", seed,
+                      4000, I_n=i_n, I_m=i_m)
+        for algo in ("non_infonce", "non_cp"):
+            write_run(root / "abl" / f"{algo}_s{seed}", algo, "Walker2d-v5", seed, 4000)
+    return load_results(root)
+
+
+def test_d7_slices_read_the_grid_one_constraint_at_a_time(tmp_path):
+    results = _cross_grid(tmp_path)
+    slices = figs.d7_slices(results, "abl", "cprl", "Walker2d-v5")
+    assert [v for v, _ in slices["I_n"]] == [-10.0, -5.0, -1.0]  # at I_m = -1.4
+    assert [v for v, _ in slices["I_m"]] == [-2.0, -1.4, -1.0]  # at I_n = -5
+    assert all("I_m=-1.4" in g for _, g in slices["I_n"])
+    made = figs.fig_d7_constraints(results, run_finals(results, Options()), tmp_path / "out",
+                                   reps=200)
+    (fig,) = made.figures
+    assert fig.name == "fig_d7_constraints_abl_cprl_Walker2d-v5"
+    assert mpimg.imread(fig.png).shape[0] > 600  # two rows of panels
+
+
+def test_d6_compares_the_default_cprl_with_the_ablations_not_every_grid_point(tmp_path,
+                                                                             monkeypatch):
+    results = _cross_grid(tmp_path)
+    seen = []
+    real = figs._curves_figure
+    monkeypatch.setattr(figs, "_curves_figure",
+                        lambda evals, rows, title: (seen.append(rows), real(evals, rows,
+                                                                            title))[1])
+    figs.fig_d6(results, tmp_path / "out")
+    (rows,) = seen
+    assert sorted(a for a, _ in rows) == ["cprl", "non_cp", "non_infonce"]
+    assert [g for a, g in rows if a == "cprl"] == ["I_m=-1.4,I_n=-5.0"]

@@ -110,6 +110,25 @@ BAD = [
      "search.scheduler", "asha"),
     ("search-unknown-field", with_(grid={}, search={**SEARCH, "samples": 3}), "search.samples",
      "allowed: metric, mode"),
+    ("parts-and-algos", with_(grid=None, parts=[{"algos": ["sac"]}]), "parts", "not both"),
+    ("parts-and-grid", with_(algos=None, parts=[{"algos": ["sac"]}]), "grid", "own grid"),
+    ("parts-empty", with_(algos=None, grid=None, parts=[]), "parts", "at least one"),
+    ("neither-algos-nor-parts", with_(algos=None, grid=None), "algos", "required"),
+    ("parts-unknown-field", with_(algos=None, grid=None, parts=[{"algos": ["sac"], "seed": 1}]),
+     "parts[0].seed", "allowed: algos, grid"),
+    ("parts-unknown-algo", with_(algos=None, grid=None, parts=[{"algos": ["sac"]},
+                                                              {"algos": ["ppo"]}]),
+     "parts[1].algos[0]", "unknown algorithm"),
+    ("parts-grid-not-for-algo", with_(algos=None, grid=None, parts=[
+        {"algos": ["cprl"], "grid": {"I_n": [-1.0]}}, {"algos": ["sac"], "grid": {"I_n": [-1.0]}}]),
+     "parts[1].grid.I_n", "does not apply to sac"),
+    ("parts-impossible-value", with_(algos=None, grid=None, parts=[
+        {"algos": ["cprl"], "grid": {"I_n": [2.0]}}]), "parts[0].grid.I_n[0]", "I_n <= 0"),
+    ("parts-same-trial-twice", with_(algos=None, grid=None, parts=[
+        {"algos": ["cprl"], "grid": {"I_n": [-1.0, -5.0]}},
+        {"algos": ["cprl"], "grid": {"I_n": [-5.0]}}]), "parts", "same folder name"),
+    ("parts-with-search", with_(algos=None, grid=None, parts=[{"algos": ["cprl"]}],
+                                search=SEARCH), "parts", "search"),
 ]
 
 
@@ -301,3 +320,39 @@ def test_shipped_sweep_set():
     assert ci.envs == ["InvertedPendulum-v5"] and len(ci.seeds) == 2 and ci.steps == 5000
     main_sweep = spec.load(REPO / "sweeps" / "main.yaml")
     assert len(main_sweep.trials()) == 5 * 6 * 5 and main_sweep.steps == 3_000_000
+
+
+def test_parts_expand_block_by_block_in_file_order(tmp_path):
+    data = with_(algos=None, grid=None, seeds=[0, 1], parts=[
+        {"algos": ["cprl"], "grid": {"I_n": [-5.0, -1.0], "I_m": [-1.4]}},
+        {"algos": ["non_cp", "sac"]}])
+    sweep = spec.validate(data, cwd=tmp_path)
+    names = [t.name for t in sweep.trials()]
+    assert names == ["cprl_Walker2d-v5_s0_In-5.0_Im-1.4", "cprl_Walker2d-v5_s1_In-5.0_Im-1.4",
+                     "cprl_Walker2d-v5_s0_In-1.0_Im-1.4", "cprl_Walker2d-v5_s1_In-1.0_Im-1.4",
+                     "non_cp_Walker2d-v5_s0", "non_cp_Walker2d-v5_s1",
+                     "sac_Walker2d-v5_s0", "sac_Walker2d-v5_s1"]
+    assert sweep.algos == ["cprl", "non_cp", "sac"]
+    sac = sweep.trials()[-1]
+    assert sac.grid == {} and "I_n" not in sac.overrides
+    summary = sweep.summary_dict()
+    assert summary["parts"][1] == {"algos": ["non_cp", "sac"], "grid": {}}
+    # a sweep.json written from it validates again to the same trials (resume reads it back)
+    again = spec.validate({k: v for k, v in data.items()}, cwd=tmp_path)
+    assert [t.name for t in again.trials()] == names
+
+
+def test_repro_ablations_is_the_issue_18_trial_table(tmp_path):
+    sweep = spec.load(REPO / "sweeps" / "repro_ablations.yaml", cwd=tmp_path)
+    table = [(t.algo, t.env, t.seeds, t.grid) for t in sweep.trials()]
+    cprl = [(-5.0, -1.4), (-1.0, -1.4), (-10.0, -1.4), (-5.0, -1.0), (-5.0, -2.0)]
+    assert table == ([("cprl", "Walker2d-v5", [0, 1, 2], {"I_n": i_n, "I_m": i_m})
+                      for i_n, i_m in cprl]
+                     + [(a, "Walker2d-v5", [0, 1, 2], {}) for a in ("non_infonce", "non_cp",
+                                                                    "sac")])
+    assert sweep.steps == 100_000 and sweep.vectorize_seeds == 3 and sweep.cpu == 1
+    assert sweep.config == {"learning_starts": 10000, "eval_every": 10000, "eval_episodes": 10}
+    repro = spec.load(REPO / "sweeps" / "repro.yaml", cwd=tmp_path)
+    # the settings of sweeps/repro.yaml
+    assert (sweep.config, sweep.seeds, sweep.steps, sweep.cpu, sweep.gpu, sweep.max_failures) \
+        == (repro.config, repro.seeds, repro.steps, repro.cpu, repro.gpu, repro.max_failures)
