@@ -3,10 +3,13 @@
     cprl-report results/ && python benchmarks/refresh_results_doc.py results/report
 
 - Between `<!-- report: tables/NAME.md -->` and `<!-- /report -->` it puts that table file of
-  the report (its title in bold, the one-sweep heading dropped).
+  the report (its title in bold, the one-sweep heading dropped). With `sweep=NAME` after the
+  file name, only that sweep's section (the title and the notes above the sections stay).
 - Every `figures/NAME.png` the page links to is copied from the report into docs/figures/.
 - Between `<!-- cost -->` and `<!-- /cost -->` it puts the measured wall time of each trial
-  (trial.json's attempts) and each SB3 reference run (config.json's or timing.json's wall_s).
+  (trial.json's attempts) and each SB3 reference run (config.json's or timing.json's wall_s)
+  of `--sweep`; between `<!-- cost: results/NAME -->` and `<!-- /cost -->`, of that
+  folder (relative to the current folder, as `--sweep` is).
 
 It writes nothing when a table or figure the page names is missing from the report.
 """
@@ -22,15 +25,19 @@ from datetime import datetime
 from pathlib import Path
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-TABLE = re.compile(r"(<!-- report: (tables/[\w.-]+\.md) -->\n).*?(<!-- /report -->)", re.S)
-COST = re.compile(r"(<!-- cost -->\n).*?(<!-- /cost -->)", re.S)
+TABLE = re.compile(r"(<!-- report: (tables/[\w.-]+\.md)(?: sweep=([\w.+-]+))? -->\n).*?"
+                   r"(<!-- /report -->)", re.S)
+COST = re.compile(r"(<!-- cost(?:: ([\w./+-]+))? -->\n).*?(<!-- /cost -->)", re.S)
 FIGURE = re.compile(r"\]\(figures/([\w.+-]+\.png)\)")
 
 
-def table_text(path: Path) -> str:
-    lines = []
+def table_text(path: Path, sweep: str | None = None) -> str:
+    lines, inside = [], True
     for line in path.read_text().splitlines():
-        if line.startswith("## Sweep ") or (not line.strip() and lines and not lines[-1].strip()):
+        if line.startswith("## Sweep "):
+            inside = sweep is None or line == f"## Sweep `{sweep}`"
+            continue
+        if not inside or (not line.strip() and lines and not lines[-1].strip()):
             continue
         lines.append(f"**{line[2:]}**" if line.startswith("# ") else line)
     return "\n".join(lines).strip() + "\n"
@@ -78,17 +85,20 @@ def main(argv=None) -> int:
     p.add_argument("--doc", type=Path, default=DOCS / "results.md")
     args = p.parse_args(argv)
     text = args.doc.read_text()
-    missing = [name for _, name, _ in TABLE.findall(text) if not (args.report / name).exists()]
+    missing = [name for _, name, _, _ in TABLE.findall(text)
+               if not (args.report / name).exists()]
     figures = sorted(set(FIGURE.findall(text)))
     missing += [f"figures/{f}" for f in figures if not (args.report / "figures" / f).exists()]
     if missing:
         print(f"refresh: error: the report has no {', '.join(str(m) for m in missing)}",
               file=sys.stderr)
         return 2
-    text = TABLE.sub(lambda m: m.group(1) + "\n" + table_text(args.report / m.group(2)) + "\n"
-                     + m.group(3), text)
-    text = COST.sub(lambda m: m.group(1) + "\n" + cost_table(args.sweep) + "\n" + m.group(2),
-                    text)
+    text = TABLE.sub(lambda m: m.group(1) + "\n" + table_text(args.report / m.group(2),
+                                                              m.group(3)) + "\n"
+                     + m.group(4), text)
+    text = COST.sub(lambda m: m.group(1) + "\n" + cost_table(Path(m.group(2)) if m.group(2)
+                                                             else args.sweep)
+                    + "\n" + m.group(3), text)
     (args.doc.parent / "figures").mkdir(exist_ok=True)
     for name in figures:
         shutil.copyfile(args.report / "figures" / name, args.doc.parent / "figures" / name)

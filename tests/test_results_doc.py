@@ -78,3 +78,27 @@ def test_a_missing_table_or_figure_writes_nothing(tmp_path, capsys):
     assert doc.read_text() == DOC
     assert not (tmp_path / "figures").exists()
     assert "figures/f.png" in capsys.readouterr().err
+
+
+def test_a_table_marker_can_name_one_sweep_and_a_cost_marker_one_folder(tmp_path):
+    report = make_report(tmp_path)
+    (report / "tables" / "t.md").write_text(
+        "# Table D2: return\n\n_a note for every sweep_\n\n## Sweep `repro`\n\n"
+        "| Method | Hopper-v5 |\n| --- | --- |\n| SAC | 1000 |\n\n"
+        "## Sweep `repro_ablations`\n\n| Method | Walker2d-v5 |\n| --- | --- |\n"
+        "| SAC | 2000 |\n")
+    other = tmp_path / "elsewhere" / "repro"
+    other.parent.mkdir()
+    make_sweep(other.parent)
+    doc = tmp_path / "results.md"
+    doc.write_text("<!-- report: tables/t.md sweep=repro_ablations -->\nstale\n<!-- /report -->\n"
+                   "<!-- report: tables/t.md sweep=repro -->\nstale\n<!-- /report -->\n"
+                   f"<!-- cost: {other} -->\nstale\n<!-- /cost -->\n")
+    assert refresh.main([str(report), "--sweep", str(tmp_path / "none"), "--doc",
+                         str(doc)]) == 0
+    first, second, cost = doc.read_text().split("<!-- /report -->")[0], \
+        doc.read_text().split("<!-- /report -->")[1], doc.read_text().split("<!-- cost")[1]
+    assert "| SAC | 2000 |" in first and "1000" not in first and "a note" in first
+    assert "| SAC | 1000 |" in second and "2000" not in second
+    assert "| sac Hopper-v5 | 3 (one process) | finished | 50 | 2 |" in cost
+    assert "stale" not in doc.read_text()

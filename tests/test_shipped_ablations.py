@@ -1,0 +1,176 @@
+"""The ablations shipped in `results/repro_ablations/` (issue 18) rebuild as committed: every
+shipped trial passes the sweep check and has provenance, `cprl-report` keeps its grid points
+apart and draws Fig. D6 and D7 from them, and every claims row of those figures has the verdict
+that an independent computation from eval.csv gives.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.cli import main as report_main
+from analysis.style import display_name
+from cprl.sweep import check, spec
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "results" / "repro_ablations"
+SWEEP = spec.load(REPO / "sweeps" / "repro_ablations.yaml", cwd=REPO)
+TRIALS = {t.name: t for t in SWEEP.trials()}
+REFERENCE = "sb3_sac"
+DEFAULT = {"I_n": -5.0, "I_m": -1.4}
+REPS, SEED = 10_000, 0  # the report's defaults
+
+
+def finished_trials() -> list[str]:
+    return sorted(p.parent.name for p in SHIPPED.glob(".groups/*/trial.json")
+                  if json.loads(p.read_text())["status"] == "finished")
+
+
+def final_return(run: str) -> float:
+    """Table D2's final score from eval.csv: at T = 100k <= 300k, the mean of the
+    evaluations in the last 10% of the run."""
+    evals = pd.read_csv(SHIPPED / run / "eval.csv")
+    return float(evals.loc[evals["step"] > 0.9 * SWEEP.steps, "return_mean"].mean())
+
+
+def finals_of(algo: str, grid: dict) -> np.ndarray:
+    """The seeds' final returns of one shipped trial (an empty array when it is not shipped)."""
+    for name in finished_trials():
+        t = TRIALS[name]
+        if t.algo == algo and {**DEFAULT, **t.grid} == {**DEFAULT, **grid}:
+            return np.array([final_return(r) for r in t.run_names])
+    return np.array([])
+
+
+def interval(stat, groups) -> tuple[float, float]:
+    """claims.bootstrap_seed_means, written out: each group's seeds resampled within it."""
+    rng = np.random.default_rng(SEED)
+    draws = [g[rng.integers(0, g.size, size=(REPS, g.size))].mean(axis=1) for g in groups]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo, hi = np.quantile(stat(*draws), [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    if not finished_trials():
+        pytest.fail("results/repro_ablations ships no finished trial")
+    out = tmp_path_factory.mktemp("ablations") / "report"
+    assert report_main([str(SHIPPED), "--out", str(out), "--no-video"]) == 0
+    return out
+
+
+def test_shipped_trials_are_whole_have_provenance_and_pass_the_check():
+    names = finished_trials()
+    assert names and set(names) <= set(TRIALS)
+    problems, _, _ = check.check_sweep(SHIPPED)
+    for name in names:
+        runs = TRIALS[name].run_names
+        mine = [p for p in problems if any(f"{r}/" in p or f"{r}:" in p for r in runs)
+                or name in p]
+        assert mine == [], mine
+        for run in runs:
+            attempts = json.loads((SHIPPED / run / "provenance.json").read_text())["attempts"]
+            assert attempts and all(a["recorded"] == "at run time" for a in attempts)
+            assert all(len(a["code"]["git_commit"]) == 40 for a in attempts)
+            assert not (SHIPPED / run / "checkpoint").exists()
+
+
+def test_table_d2_keeps_every_shipped_grid_point_apart(report):
+    table = (report / "tables" / "table_d2_return.md").read_text()
+    for name in finished_trials():
+        t = TRIALS[name]
+        cell = [line for line in table.splitlines()
+                if line.startswith(f"| {display_name(t.algo)}")
+                and all(f"{k}={v}" in line for k, v in t.grid.items())]
+        assert cell and "(n=3)" in cell[0], (name, table)
+
+
+def test_fig_d6_and_d7_are_drawn_from_the_shipped_runs(report):
+    algos = {TRIALS[n].algo for n in finished_trials()}
+    figures = {p.stem for p in (report / "figures").glob("*.png")}
+    if {"non_infonce", "non_cp"} & algos and finals_of("cprl", DEFAULT).size:
+        assert "fig_d6_ablation_repro_ablations" in figures
+    cprl_points = [TRIALS[n].grid for n in finished_trials() if TRIALS[n].algo == "cprl"]
+    lines = [sum(p["I_m"] == -1.4 for p in cprl_points), sum(p["I_n"] == -5.0
+                                                             for p in cprl_points)]
+    if max(lines) >= 2:
+        assert "fig_d7_constraints_repro_ablations_cprl_Walker2d-v5" in figures
+
+
+def _claims(report) -> pd.DataFrame:
+    return pd.read_csv(report / "tables" / "claims.csv")
+
+
+def test_d6_claim_rows_match_eval_csv(report):
+    claims = _claims(report)
+    cprl = finals_of("cprl", DEFAULT)
+    for algo, label in (("non_infonce", "Non-InfoNCE"), ("non_cp", "Non-CP"), ("sac", "SAC")):
+        other = finals_of(algo, {})
+        rows = claims[claims["claim"] == f"CPRL's return ≥ {label}'s"]
+        if not (cprl.size and other.size):
+            assert rows.empty
+            continue
+        (row,) = rows.itertuples()
+        lo, hi = interval(lambda a, b: a - b, [cprl, other])
+        assert row.n_cprl == cprl.size == 3  # the default point alone, never the grid pooled
+        assert row.difference == pytest.approx(cprl.mean() - other.mean())
+        assert (row.ci_low, row.ci_high) == pytest.approx((lo, hi))
+        assert row.verdict == ("holds" if lo > 0 else "fails" if hi < 0
+                               else "cannot be told apart")
+
+
+def test_d7_claim_rows_match_eval_csv(report):
+    claims = _claims(report)
+    base = finals_of("cprl", DEFAULT)
+    expected = 0
+    for key, values in (("I_n", (-1.0, -10.0)), ("I_m", (-1.0, -2.0))):
+        for value in values:
+            x = finals_of("cprl", {key: value})
+            if not (x.size and base.size):
+                continue
+            expected += 1
+            collapse = (key, value) == ("I_n", -1.0)
+            text = f"{key} = {value:g} collapses" if collapse else f"{key} = {value:g} performs"
+            (row,) = claims[claims["claim"].str.startswith(text)].itertuples()
+            lo, hi = (interval(lambda a, b: a / b, [x, base]) if base.mean() > 0
+                      else (math.nan, math.nan))
+            assert row.difference == pytest.approx(x.mean() / base.mean())
+            if not math.isfinite(lo):
+                assert row.verdict == "cannot be told apart"
+                continue
+            assert (row.ci_low, row.ci_high) == pytest.approx((lo, hi))
+            if collapse:
+                want = "holds" if hi < 0.5 else "fails" if lo >= 0.5 else "cannot be told apart"
+            else:
+                want = ("holds" if 0.8 <= lo and hi <= 1.25 else
+                        "fails" if hi < 0.8 or lo > 1.25 else "cannot be told apart")
+            assert row.verdict == want, (row.claim, lo, hi)
+    ratio_rows = claims[claims["measure"].str.startswith("final return, ratio")]
+    assert len(ratio_rows) == expected
+
+
+def test_bounds_are_checked_at_every_shipped_grid_point(report):
+    claims = _claims(report)
+    for name in finished_trials():
+        t = TRIALS[name]
+        if t.algo != "cprl":
+            continue
+        at = f"at I_m={t.grid['I_m']}, I_n={t.grid['I_n']}"
+        for bound in ("InfoNCE bound converges to I_m", "KL bound (−KL) converges to I_n"):
+            assert (claims["claim"] == f"{bound} {at}").sum() == 1, (bound, at)
+
+
+@pytest.mark.xfail(strict=True, reason="the sweep runs over several sessions: not every trial "
+                   "of sweeps/repro_ablations.yaml and SB3 seed is shipped yet")
+def test_the_shipped_sweep_and_reference_are_complete():
+    assert check.main([str(SHIPPED)]) == 0
+    assert finished_trials() == sorted(TRIALS)
+    for seed in SWEEP.seeds:
+        assert (SHIPPED / f"{REFERENCE}_Walker2d-v5_s{seed}" / "eval.csv").exists()
