@@ -27,6 +27,18 @@ def main(report: Path) -> int:
             problems.append(f"Table D2 has no cell for {algo}")
         elif any(r["n"] != "2" for r in cells):
             problems.append(f"Table D2 cell of {algo} does not have both seeds")
+    # what made the runs (provenance.json): every trial of the micro-sweep wrote one
+    for kind in ("md", "csv"):
+        if not (report / "tables" / f"provenance.{kind}").exists():
+            problems.append(f"missing tables/provenance.{kind}")
+    if (report / "tables" / "provenance.csv").exists():
+        with open(report / "tables" / "provenance.csv", newline="") as f:
+            made = list(csv.DictReader(f))
+        if sum(int(r["runs"]) for r in made) != 2 * len(ALGOS):
+            problems.append("tables/provenance.csv does not count every run")
+        lacking = [r["run_ids"] for r in made if "provenance.json" in r["code"]]
+        if lacking:
+            problems.append(f"runs without a readable provenance.json: {' '.join(lacking)}")
     figures = sorted(p.name for p in (report / "figures").glob("*.png"))
     for stem in ("fig_d2_", "fig_d5_", "fig_d6_", "fig_d8_"):
         if not any(name.startswith(stem) for name in figures):
