@@ -48,7 +48,7 @@ PROVENANCE_FILE = "provenance.json"
 NOT_GRID_KEYS = frozenset({
     "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
     "logdir", "log_dir", "trial", "trial_id", "trial_name", "resume", "restart", "address",
-    "checkpoint_every", "log_every", "wall_s",
+    "checkpoint_every", "log_every", "wall_s", "tensorboard",
 })
 KEY_COLUMNS = ("sweep", "algo", "env", "grid", "seed")
 
@@ -230,8 +230,9 @@ def read_csv(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> C
 def find_candidates(root: Path, exclude: tuple[Path, ...] = ()) -> list[Path]:
     """Folders below `root` (included) that hold config.json or eval.csv, sorted.
 
-    Hidden folders, `checkpoint*` folders and the `exclude` folders (the report's own
-    output) are not entered. Symlinked folders are not followed.
+    Hidden folders, `checkpoint*` folders, cprl-eval's output folders (they hold eval.json)
+    and the `exclude` folders (the report's own output) are not entered. Symlinked folders
+    are not followed.
     """
     excluded = {p.resolve() for p in exclude}
     found: list[Path] = []
@@ -242,6 +243,9 @@ def find_candidates(root: Path, exclude: tuple[Path, ...] = ()) -> list[Path]:
             if not d.startswith(".") and not d.lower().startswith("checkpoint")
             and (here_path / d).resolve() not in excluded
         )
+        if "eval.json" in files:  # cprl-eval's output (RUN_DIR/eval/...): not a run
+            dirs[:] = []
+            continue
         if "config.json" in files or "eval.csv" in files:
             found.append(here_path)
     return sorted(found)

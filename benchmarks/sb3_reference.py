@@ -15,7 +15,8 @@ Every `--eval-every` steps the policy is evaluated by `cprl.train.evaluate`: the
 seeds (`eval_reset_seed(seed, step, episode)`), the same deterministic action (tanh of the
 Gaussian mean), the same EnergyMeter, CoT and bzip2 code, and the same eval.csv columns and
 trajectories.npz. train.csv holds SB3's critic and actor losses and temperature, averaged
-over each log interval (kl, nce, alpha, beta stay empty).
+over each log interval (kl, nce, alpha, beta stay empty). As in our runs, tb/ holds the same rows
+as TensorBoard scalars (`--no-tensorboard`: none).
 
 Each run is one process with `--threads` torch threads (default 1); `--jobs` runs that many
 at once. A run writes into a hidden `.<name>.partial/` folder and is renamed to `<name>/`
@@ -80,7 +81,7 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
 
     from cprl import provenance
     from cprl.envs import make_env
-    from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
+    from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, ScalarEvents, write_atomic
     from cprl.train import ActionScale, _save_npz, evaluate
 
     torch.set_num_threads(args.threads)
@@ -100,8 +101,9 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
     provenance.record(out, provenance.attempt(torch.get_num_threads(), "cpu", 0,
                                               extra_packages=("stable-baselines3",)),
                       fresh=True)
-    eval_log, train_log = CsvLog(out / "eval.csv", EVAL_COLUMNS), CsvLog(out / "train.csv",
-                                                                         TRAIN_COLUMNS)
+    tb = ScalarEvents(out / "tb") if args.tensorboard else None  # the CSV rows, as our runs
+    eval_log = CsvLog(out / "eval.csv", EVAL_COLUMNS, tb)
+    train_log = CsvLog(out / "train.csv", TRAIN_COLUMNS, tb)
     eval_log.start()
     train_log.start()
 
@@ -174,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-every", type=int, default=1_000)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
+    p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false",
+                   help="write no tb/ (TensorBoard events of the CSV rows)")
     p.add_argument("--out", type=Path, required=True, help="e.g. results/repro")
     p.add_argument("--worker", nargs=2, metavar=("ENV", "SEED"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -208,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
           file=sys.stderr)
     forward = ["--steps", args.steps, "--learning-starts", args.learning_starts,
                "--eval-every", args.eval_every, "--eval-episodes", args.eval_episodes,
-               "--log-every", args.log_every, "--threads", args.threads, "--out", args.out]
+               "--log-every", args.log_every, "--threads", args.threads, "--out", args.out,
+               *([] if args.tensorboard else ["--no-tensorboard"])]
     running: list[tuple[subprocess.Popen, str]] = []
     failed = []
     while todo or running:

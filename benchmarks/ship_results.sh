@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Copy the finished trials of a sweep (and finished reference runs) into a results folder that
-# is committed, without checkpoints or Ray state: each finished seed group's run folders and
-# its .groups/<group>/trial.json, so that the same cprl-sweep command skips them elsewhere.
+# is committed, without checkpoints, Ray state, TensorBoard events (tb/, a view of the CSVs),
+# policy.pt or cprl-eval output: each finished seed group's run folders and its
+# .groups/<group>/trial.json, so that the same cprl-sweep command skips them elsewhere.
 #   benchmarks/ship_results.sh SWEEP_DIR DEST_DIR [REFERENCE_DIR]
 #   benchmarks/ship_results.sh ../repro-run/results/repro results/repro ../sb3-run/results/repro
 set -euo pipefail
@@ -9,7 +10,7 @@ src=$1 dst=$2 ref=${3:-}
 mkdir -p "$dst/.groups"
 cp "$src/sweep.json" "$src/sweep.yaml" "$dst/"
 finished() { python3 -c 'import json,sys; sys.exit(json.load(open(sys.argv[1])).get("status") != "finished")' "$1"; }
-copy_run() { mkdir -p "$2" && (cd "$1" && tar --exclude=checkpoint --exclude=.lock -cf - .) | (cd "$2" && tar -xf -); }
+copy_run() { mkdir -p "$2" && (cd "$1" && tar --exclude=checkpoint --exclude=.lock --exclude=./tb --exclude=./policy.pt --exclude=./eval -cf - .) | (cd "$2" && tar -xf -); }
 for trial in "$src"/.groups/*/ "$src"/*/; do
   [ -f "$trial/trial.json" ] && finished "$trial/trial.json" || continue
   name=$(basename "$trial")

@@ -138,6 +138,7 @@ class Config(BaseModel):
     device: Annotated[str, Says("must be cpu or cuda[:N], got {value!r}")
                       ] = Field("cpu", pattern=r"^(cpu$|cuda)")
     threads: int = Field(0, ge=0)  # 0: OMP_NUM_THREADS, else shared cores (cores.py)
+    tensorboard: bool = True  # RUN_DIR/tb/: the CSV rows as TensorBoard scalars (logger.py)
 
     # --- reading and checking ---
 

@@ -25,8 +25,9 @@ from cprl.buffer import ReplayBuffer
 from cprl.config import Config, config_from_dict
 from cprl.cores import CoreShare, affinity_cores
 from cprl.envs import is_mujoco, make_env
-from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, write_atomic
+from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, ScalarEvents, write_atomic
 from cprl.metrics import bzip2_sizes, cost_of_transport, cot_summary
+from cprl.policy import POLICY_FILE, save_policy
 from cprl.rng import SeedStreams
 
 CHECKPOINT_FILE = "state.pt"
@@ -278,8 +279,12 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     warmup_rngs = [np.random.default_rng([s, 11]) for s in seeds]
 
     step = 0
-    eval_logs = [CsvLog(d / "eval.csv", EVAL_COLUMNS) for d in run_dirs]
-    train_logs = [CsvLog(d / "train.csv", TRAIN_COLUMNS) for d in run_dirs]
+    # tb/ of each seed: its eval.csv and train.csv rows as TensorBoard scalars (cprl.logger).
+    tbs = [ScalarEvents(d / "tb") if cfg.tensorboard else None for d in run_dirs]
+    eval_logs = [CsvLog(d / "eval.csv", EVAL_COLUMNS, tb)
+                 for d, tb in zip(run_dirs, tbs, strict=True)]
+    train_logs = [CsvLog(d / "train.csv", TRAIN_COLUMNS, tb)
+                  for d, tb in zip(run_dirs, tbs, strict=True)]
     if checkpoint_path.exists():
         state = torch.load(checkpoint_path, weights_only=True, map_location=device)
         if state["finished"]:
@@ -395,6 +400,10 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
                     log.write(row)
                 for d, traj in zip(run_dirs, trajectories, strict=True):
                     _save_npz(d / "trajectories.npz", traj)
+                # policy.pt: each seed's own actor (and encoder) as of this evaluation.
+                for member, (d, c) in enumerate(zip(run_dirs, seed_cfgs, strict=True)):
+                    save_policy(d / POLICY_FILE, agent, member, c.to_dict(), step, obs_dim,
+                                act_dim)
                 last_eval = rows
                 meter.evaluated(step, float(np.mean([r["return_mean"] for r in rows])))
                 if on_eval is not None:

@@ -66,7 +66,8 @@ OLD_CONFIG_JSON = """{
   "log_every": 1000,
   "checkpoint_every": 50000,
   "device": "cpu",
-  "threads": 0
+  "threads": 0,
+  "tensorboard": true
 }
 """
 OLD_CALL = ("rpc", "Pendulum-v1", 3, 5000, {"I_n": "-2", "seeds": "3,4", "target_entropy": "none",
@@ -88,10 +89,11 @@ def test_config_json_keeps_its_keys_and_values():
     assert cfg.seed_list == [3, 4]
 
 
-def test_old_config_json_without_a_newer_key_loads_with_its_default():
+@pytest.mark.parametrize("key, default", [("lz_bonus", "saved"), ("tensorboard", True)])
+def test_old_config_json_without_a_newer_key_loads_with_its_default(key, default):
     data = json.loads(OLD_CONFIG_JSON)
-    del data["lz_bonus"]
-    assert config_from_dict(data).lz_bonus == "saved"
+    del data[key]
+    assert getattr(config_from_dict(data), key) == default
 
 
 @pytest.mark.parametrize("data, field", [

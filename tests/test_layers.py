@@ -4,7 +4,7 @@ Bottom-up (README, *Layout*):
 
 1. the config schema, the error type, networks, optim, rng, envs, metrics, buffer, logger;
 2. the agents;
-3. the registry;
+3. the registry and the saved policy (policy.pt);
 4. the training loop;
 5. the CLIs and the sweep package.
 
@@ -34,12 +34,15 @@ LAYERS = {
     "cprl.metrics": 1,
     "cprl.buffer": 1,
     "cprl.logger": 1,
+    "cprl.provenance": 1,
     "cprl.agents": 2,
     "cprl.agents.*": 2,
     "cprl.registry": 3,
+    "cprl.policy": 3,
     "cprl.train": 4,
     "cprl.cli": 5,
     "cprl.render": 5,
+    "cprl.evaluate": 5,
     "cprl.sweep": 5,
     "cprl.sweep.*": 5,
 }

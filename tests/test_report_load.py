@@ -207,3 +207,13 @@ def test_trajectories_load_without_pickle(tmp_path):
         load_actions(broken)
     with pytest.raises(load.LoadError, match="no ep3_actions"):
         load_actions(good, episode=3)
+
+
+def test_cprl_eval_output_inside_a_run_is_not_a_run(tmp_path):
+    run = write_run(tmp_path / "sweep" / "sac_Hopper-v5_s0", "sac", "Hopper-v5", 0)
+    again = run / "eval" / "step20000_episodes2_seed0"  # what cprl-eval writes by default
+    write_run(again, "sac", "Hopper-v5", 0)
+    (again / "eval.json").write_text("{}")
+    results = load_results(tmp_path)
+    assert [r.run_id for r in results.runs] == ["sweep/sac_Hopper-v5_s0"]
+    assert load.find_candidates(tmp_path) == [run]

@@ -39,6 +39,9 @@ class LatentSAC(SAC):
     def latent_noise_dim(self) -> int:
         return self.cfg.latent_dim
 
+    def acting_modules(self) -> dict[str, nn.Module]:
+        return {"actor": self.policy, "encoder": self.encoder}
+
     def policy_input(self, obs: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
         mean, std = self.encoder(obs)
         return mean if noise is None else mean + std * noise

@@ -9,6 +9,7 @@ A method subclasses `SAC` and overrides only its own terms:
 - `target_bonus / actor_bonus`  extra terms of the target and the actor loss (LZ-SAC)
 - `representation_loss(rep)`  extra terms of the actor loss (Eq. C5)
 - `dual_loss(rep)`           losses of the Lagrange multipliers (Eq. C7-C8)
+- `acting_modules()`        the networks the deterministic policy reads (saved in policy.pt)
 
 Shapes: every tensor carries a leading seed axis K (K = 1 for a plain run), then the batch.
 Losses are summed over seeds of per-seed means, so each seed's gradient equals its separate
@@ -104,6 +105,11 @@ class SAC(nn.Module):
 
     def latent_noise_dim(self) -> int:
         return 0
+
+    def acting_modules(self) -> dict[str, nn.Module]:
+        """Every network `act(obs, None)` reads, by name: what policy.pt keeps (SPEC 7). A
+        method whose `policy_input` reads another network must add it here."""
+        return {"actor": self.policy}
 
     def represent(self, batch: Batch, streams: SeedStreams) -> Representation:
         return Representation(next_policy_input=batch.next_obs)
