@@ -59,7 +59,10 @@ def cost_table(sweep_dir: Path) -> str:
         seconds = [attempt_seconds(a) for a in record.get("attempts", [])]
         done = sum(s for s in seconds if s is not None)
         total += done
-        rows.append(f"| {record['algo']} {record['env']} | {len(record['seeds'])} (one process)"
+        grid = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                         for k, v in (record.get("grid") or {}).items())
+        label = f"{record['algo']} {record['env']}" + (f" ({grid})" if grid else "")
+        rows.append(f"| {label} | {len(record['seeds'])} (one process)"
                     f" | {record['status']} | {done / 60:.0f} | {len(seconds)} |")
     ref_total = 0.0
     for config_path in sorted(sweep_dir.glob("*/config.json")):

@@ -16,7 +16,9 @@
 #   One CPU and one torch thread per trial, so two trials run at once on a 2-core machine.
 # Expected wall time, from the repro run (cprl 81-84 min per trial two at a time): about 80-90
 #   min per trial, ~6 h for the sweep, plus 3 SB3 runs of ~55 min.
-# Measured wall time: docs/results.md, "Measured cost" (to be filled in as trials finish).
+# Measured wall time (two trials at once on a 2-core Xeon, 3 seeds each): cprl at I_n = -5 and
+#   at I_n = -1, 77 min each. Per trial, from each trial.json: docs/results.md, "Measured
+#   cost (ablations)", as the trials finish.
 # Run: cprl-sweep sweeps/repro_ablations.yaml (again to resume); report: cprl-report results/
 name: repro_ablations
 parts:
