@@ -10,6 +10,11 @@ import os
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before any test module imports mujoco
+# Under pytest-xdist each worker is a process beside the others, one per core: one torch thread
+# each, so that two workers never oversubscribe the cores with OpenMP spin-waits (the tests of
+# the thread rules unset it themselves).
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -32,6 +32,13 @@ def finished_trials() -> list[str]:
                   if json.loads(p.read_text())["status"] == "finished")
 
 
+def shown(t) -> dict:
+    """The grid values the report names a trial by: the keys that vary among the shipped
+    trials of its algo (a key the shipped runs all share is no grid key yet)."""
+    points = [TRIALS[n].grid for n in finished_trials() if TRIALS[n].algo == t.algo]
+    return {k: v for k, v in t.grid.items() if len({p.get(k) for p in points}) > 1}
+
+
 def final_return(run: str) -> float:
     """Table D2's final score from eval.csv: at T = 100k <= 300k, the mean of the
     evaluations in the last 10% of the run."""
@@ -88,7 +95,7 @@ def test_table_d2_keeps_every_shipped_grid_point_apart(report):
         t = TRIALS[name]
         cell = [line for line in table.splitlines()
                 if line.startswith(f"| {display_name(t.algo)}")
-                and all(f"{k}={v}" in line for k, v in t.grid.items())]
+                and all(f"{k}={v}" in line for k, v in shown(t).items())]
         assert cell and "(n=3)" in cell[0], (name, table)
 
 
@@ -162,7 +169,7 @@ def test_bounds_are_checked_at_every_shipped_grid_point(report):
         t = TRIALS[name]
         if t.algo != "cprl":
             continue
-        at = f"at I_m={t.grid['I_m']}, I_n={t.grid['I_n']}"
+        at = "at " + ", ".join(f"{k}={v}" for k, v in sorted(shown(t).items()))
         for bound in ("InfoNCE bound converges to I_m", "KL bound (−KL) converges to I_n"):
             assert (claims["claim"] == f"{bound} {at}").sum() == 1, (bound, at)
 

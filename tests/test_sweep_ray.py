@@ -24,6 +24,9 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 from cprl.sweep.check import check_sweep, expected_eval_steps  # noqa: E402
 
+# One Ray at a time: under pytest-xdist these tests share one worker (pyproject's addopts).
+pytestmark = pytest.mark.xdist_group("ray")
+
 TINY = {"eval_every": 100, "eval_episodes": 1, "learning_starts": 100, "batch_size": 32,
         "hidden_size": 32, "log_every": 50, "checkpoint_every": 100}
 ENV = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0",
