@@ -55,24 +55,17 @@ class _Parser(argparse.ArgumentParser):
         raise EvalError(message)
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+def _int_at_least(low: int):
+    """An argparse type: an integer >= low (--episodes: 1, --seed: 0)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,10 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                 "with the trainer's own\nevaluation, and write eval.csv and trajectories.npz "
                 "(replayable by cprl-render)\ninto a folder of their own.", epilog=EPILOG)
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder")
-    p.add_argument("--episodes", type=_positive, default=None, metavar="N",
+    p.add_argument("--episodes", type=_int_at_least(1), default=None, metavar="N",
                    help="episodes (default: the run's eval_episodes, which reproduces its "
                         "last evaluation exactly)")
-    p.add_argument("--seed", type=_seed, default=None, metavar="S",
+    p.add_argument("--seed", type=_int_at_least(0), default=None, metavar="S",
                    help="draw the reset seeds from S instead of the run's seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default RUN_DIR/eval/step<STEP>_episodes<N>_seed<S>)")

@@ -253,7 +253,7 @@ def test_bad_policy_exits_2_with_one_line_and_writes_nothing(runs, tmp_path, cap
 @pytest.mark.parametrize("args, message", [
     (["--episodes", "0"], "--episodes: must be at least 1, got 0"),
     (["--episodes", "x"], "--episodes: expected an integer"),
-    (["--seed", "-1"], "--seed: must be >= 0"),
+    (["--seed", "-1"], "--seed: must be at least 0"),
     (["--out", "{run}"], "is the run folder"),
 ])
 def test_bad_arguments_exit_2_with_one_line(runs, tmp_path, capsys, args, message):
