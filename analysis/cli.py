@@ -12,7 +12,6 @@ import argparse
 import shutil
 import sys
 import tempfile
-import traceback
 from pathlib import Path
 
 import pandas as pd
@@ -24,6 +23,7 @@ from analysis import tables as tabs
 from analysis import video
 from analysis.html import build_html
 from analysis.load import load_results
+from cprl.errors import cli_main
 
 PROG = "cprl-report"
 
@@ -320,20 +320,7 @@ def run(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return run(argv)
-    except UsageError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
-        return 130
-    except Exception as err:
-        where = traceback.extract_tb(err.__traceback__)[-1]
-        print(f"{PROG}: internal error: {type(err).__name__}: {err} "
-              f"({Path(where.filename).name}:{where.lineno}); nothing written",
-              file=sys.stderr)
-        return 1
+    return cli_main(PROG, run, argv, (UsageError,))
 
 
 if __name__ == "__main__":

@@ -22,8 +22,9 @@ import argparse
 import json
 import math
 import sys
-import traceback
 from pathlib import Path
+
+from cprl.errors import cli_main, one_line
 
 PROG = "cprl-eval"
 EVAL_FILE = "eval.json"  # marks a cprl-eval output folder
@@ -43,11 +44,6 @@ again with that script's --eval-episodes N instead."""
 
 class EvalError(Exception):
     """Bad input: one line, exit status 2, nothing written."""
-
-
-def _one_line(text: object, limit: int = 400) -> str:
-    line = " ".join(str(text).split())
-    return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
 class _Parser(argparse.ArgumentParser):
@@ -99,7 +95,7 @@ def read_run_config(run_dir: Path) -> tuple[dict, str]:
         text = path.read_text()
         config = json.loads(text)
     except (OSError, ValueError) as err:
-        raise EvalError(f"{path}: unreadable ({_one_line(err, 120)})") from None
+        raise EvalError(f"{path}: unreadable ({one_line(err, 120)})") from None
     if not isinstance(config, dict):
         raise EvalError(f"{path}: not a JSON object")
     return config, text
@@ -190,7 +186,7 @@ def run(argv: list[str] | None = None) -> int:
         env = make_env(cfg.env)
     except Exception as err:
         raise EvalError(f"cannot make env {cfg.env!r}: {type(err).__name__}: "
-                        f"{_one_line(err, 150)}") from None
+                        f"{one_line(err, 150)}") from None
     try:
         obs_dim = int(np.prod(env.observation_space.shape))
         act_dim = int(np.prod(env.action_space.shape))
@@ -247,19 +243,7 @@ def run(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return run(argv)
-    except EvalError as err:
-        print(f"{PROG}: error: {_one_line(err, 600)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
-        return 130
-    except Exception as err:
-        where = traceback.extract_tb(err.__traceback__)[-1]
-        print(f"{PROG}: internal error: {type(err).__name__}: {_one_line(err, 300)} "
-              f"({Path(where.filename).name}:{where.lineno})", file=sys.stderr)
-        return 1
+    return cli_main(PROG, run, argv, (EvalError,), writes_atomically=False)
 
 
 if __name__ == "__main__":

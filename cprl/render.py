@@ -44,7 +44,6 @@ import functools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
-import traceback  # noqa: E402
 from collections.abc import Iterable, Iterator  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -53,6 +52,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cprl.envs import is_mujoco, make_env, root_body_id  # noqa: E402
+from cprl.errors import cli_main, one_line  # noqa: E402
 
 PROG = "cprl-render"
 FORMATS = (".mp4", ".gif", ".webp")
@@ -75,11 +75,6 @@ class ReplayMismatch(RenderError):
 
 class RenderUnavailable(RenderError):
     """No off-screen OpenGL context can be made here."""
-
-
-def _one_line(text: object, limit: int = 300) -> str:
-    line = " ".join(str(text).split())
-    return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
 # ----------------------------------------------------------------------------- episodes
@@ -118,7 +113,7 @@ def read_config(run_dir: Path) -> dict:
     try:
         config = json.loads(path.read_text())
     except (OSError, ValueError) as err:
-        raise RenderError(f"{path}: unreadable ({_one_line(err, 120)})") from err
+        raise RenderError(f"{path}: unreadable ({one_line(err, 120)})") from err
     if not isinstance(config, dict) or not isinstance(config.get("env"), str):
         raise RenderError(f"{path}: has no env id")
     return config
@@ -132,7 +127,7 @@ def episode_returns(path: Path) -> np.ndarray:
             returns = np.array([float(np.sum(data[f"ep{i}_rewards"])) for i in range(n)])
     except Exception as err:  # a damaged archive, or a key missing
         raise RenderError(f"{path}: unreadable ({type(err).__name__}: "
-                          f"{_one_line(err, 120)})") from err
+                          f"{one_line(err, 120)})") from err
     if not len(returns):
         raise RenderError(f"{path}: holds no episode")
     return returns
@@ -167,7 +162,7 @@ def load_episode(run_dir: Path, index: int) -> Episode:
         raise
     except Exception as err:  # a damaged archive
         raise RenderError(f"{path}: unreadable ({type(err).__name__}: "
-                          f"{_one_line(err, 120)})") from err
+                          f"{one_line(err, 120)})") from err
     if actions.ndim == 1:
         actions = actions[:, None]
     if actions.ndim != 2 or len(actions) == 0:
@@ -188,7 +183,7 @@ def make_mujoco_env(env_id: str):
         env = make_env(env_id)
     except Exception as err:
         raise RenderError(f"cannot make env {env_id!r}: {type(err).__name__}: "
-                          f"{_one_line(err, 150)}") from err
+                          f"{one_line(err, 150)}") from err
     if not is_mujoco(env):
         env.close()
         raise RenderError(f"{env_id} is not a MuJoCo task; only MuJoCo envs can be rendered")
@@ -337,7 +332,7 @@ def _gl_context_class():
 
 def _unavailable(backend: str, err: BaseException) -> str:
     hint = (" (Debian: apt-get install libegl1 libgl1-mesa-dri)" if backend == "egl" else "")
-    return _one_line(f"off-screen rendering is unavailable (MUJOCO_GL={backend}): "
+    return one_line(f"off-screen rendering is unavailable (MUJOCO_GL={backend}): "
                      f"{type(err).__name__}: {err}{hint}", 400)
 
 
@@ -611,20 +606,7 @@ def run(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return run(argv)
-    except RenderError as err:
-        print(f"{PROG}: error: {_one_line(err, 600)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
-        return 130
-    except Exception as err:
-        where = traceback.extract_tb(err.__traceback__)[-1]
-        print(f"{PROG}: internal error: {type(err).__name__}: {_one_line(err, 300)} "
-              f"({Path(where.filename).name}:{where.lineno}); nothing written",
-              file=sys.stderr)
-        return 1
+    return cli_main(PROG, run, argv, (RenderError,))
 
 
 if __name__ == "__main__":
