@@ -1,14 +1,29 @@
-"""Throughput benchmark: env steps/s with one update per step, side by side with SB3 SAC.
+"""Throughput benchmark: whole-process training time, ours side by side with SB3 and SBX SAC.
 
-Each measurement is a whole fresh process: `learning_starts` random steps, then `--steps`
-env steps with one gradient update each; the rate counts only the second phase (evaluation
-excluded). Our algos and Stable-Baselines3 SAC (same 2x256 networks, batch, update ratio and
-thread count) alternate A B A B within one invocation, and the ratio is taken between medians.
+One measurement is one fresh process (interpreter start, imports, env, networks, training,
+exit), timed from outside: `--warmup` uniform-random env steps, then one gradient update per
+env step up to `--steps` env steps in all, no evaluation. Every implementation runs once per
+repeat, in the same order each repeat (A B C A B C), and ratios are between medians.
 
-    python benchmarks/throughput.py --env Hopper-v5 --algos sac cprl --steps 2000 --repeats 3
-    python benchmarks/throughput.py --vectorized 5        # K seeds in one process vs separate
+    python benchmarks/throughput.py --steps 3000 10000 --repeats 3 --algos sac cprl
+    python benchmarks/throughput.py --steps 2000 --algos sac --peers sb3 --repeats 5
+    python benchmarks/throughput.py --vectorized 5 --algos cprl   # K seeds in one process
 
-SB3 is an optional extra: pip install -c constraints-cpu.txt -e ".[bench]".
+The peers have our sizes: 2x256 ReLU MLPs, batch 256, buffer 1M, learning starts after
+`--warmup` random steps, one update per env step, twin critics, automatic temperature.
+
+- `sb3`: Stable-Baselines3 SAC (PyTorch, eager), with `--threads` torch threads.
+- `sbx`: SBX SAC (the `sbx-rl` package: JAX, the whole update jit-compiled by XLA).
+
+Compilation is reported apart. Each worker times its first update (where XLA, or
+torch.compile on a fused path, compiles) and its later updates. An implementation that
+compiles runs twice per repeat: with a cold cache (a fresh, empty cache folder) and with a
+warm one (a folder that an untimed run filled first). The main table uses the warm runs; an
+eager implementation has no cache, and its one run serves both.
+
+`--threads N` pins every worker to the same N cores (and gives torch N threads), so JAX's
+thread pool gets the same cores as PyTorch's; 0 (the default) leaves every core to each.
+SB3 and SBX are optional: pip install -c constraints-cpu.txt -e ".[bench]".
 """
 
 from __future__ import annotations
@@ -16,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import statistics
 import subprocess
 import sys
@@ -23,165 +39,336 @@ import tempfile
 import time
 from pathlib import Path
 
+PEERS = ("sb3", "sbx")
+PEER_NAMES = {"sb3": "sb3_sac", "sbx": "sbx_sac"}
+
+
+# ----------------------------------------------------------------------------- workers
+# Each worker trains once in this process and prints one JSON line: its first update's time
+# and the rate of the updates after it. The parent adds the whole process's wall time.
+
+class UpdateClock:
+    """Times of the first update and of everything after it, from three marks: after env
+    step warmup+1 (before the first update), after the first update, at the end."""
+
+    def __init__(self):
+        self.before_first = self.after_first = self.end = None
+
+    def result(self, steps: int, warmup: int) -> dict:
+        later_updates = steps - warmup - 1
+        return {"first_update_s": self.after_first - self.before_first,
+                "steady_updates_per_s": later_updates / (self.end - self.after_first)}
+
 
 def worker_ours(args) -> dict:
-    from cprl.registry import make_config
+    from cprl import registry
     from cprl.train import train
 
-    overrides = {"learning_starts": args.warmup, "log_every": args.steps, "eval_every":
-                 args.warmup + args.steps, "eval_episodes": 1, "checkpoint_every": 10**9,
-                 "threads": args.threads, "batch_size": args.batch, "device": args.device}
+    clock, cls = UpdateClock(), registry.get(args.algo)
+    plain_update = cls.update
+
+    def timed_update(agent, batch, streams):
+        if clock.before_first is None:
+            clock.before_first = time.perf_counter()
+            metrics = plain_update(agent, batch, streams)
+            for value in metrics.values():  # the first update is complete, values included
+                value.sum().item()
+            clock.after_first = clock.end = time.perf_counter()
+            return metrics
+        metrics = plain_update(agent, batch, streams)
+        clock.end = time.perf_counter()  # after the last update: the final evaluation is out
+        return metrics
+
+    cls.update = timed_update
+    # One evaluation episode at the end (train() always evaluates the last step): inside
+    # the process time, outside the update clock. SB3 and SBX do not evaluate.
+    overrides = {"learning_starts": args.warmup, "log_every": args.steps,
+                 "eval_every": args.steps, "eval_episodes": 1, "checkpoint_every": 10**9,
+                 "threads": args.threads, "batch_size": args.batch, "device": args.device,
+                 "tensorboard": False}
+    overrides.update(args.set)
     if args.seeds > 1:
         overrides["seeds"] = list(range(args.seeds))
-    # log_every = steps with learning_starts = warmup: one train row covers exactly the
-    # updating phase. Warmup must be a multiple of steps for that; we enforce warmup = steps.
-    cfg = make_config(args.algo, args.env, 0, args.warmup + args.steps, overrides)
+    cfg = registry.make_config(args.algo, args.env, 0, args.steps, overrides)
     with tempfile.TemporaryDirectory() as tmp:
         dirs = [Path(tmp) / f"s{s}" for s in cfg.seed_list]
-        start = time.perf_counter()
         train(cfg, dirs, checkpoint_dir=Path(tmp) / "ckpt", progress=False)
-        wall = time.perf_counter() - start
-        import csv
+    return {"impl": "ours", "algo": args.algo, "seeds": args.seeds,
+            **clock.result(args.steps, args.warmup)}
 
-        with open(dirs[0] / "train.csv") as f:
-            rows = list(csv.DictReader(f))
-    sps = float(rows[-1]["sps"])
-    return {"impl": "ours", "algo": args.algo, "sps": sps, "seeds": args.seeds,
-            "aggregate_sps": sps * args.seeds, "wall_s": wall}
+
+def _peer_callback(base_class, clock: UpdateClock, warmup: int, steps: int):
+    """An SB3-API callback that sets the clock's marks (SB3 and SBX share the API: the first
+    update runs after env step warmup+1 has been collected)."""
+
+    class Marks(base_class):
+        def _on_step(self) -> bool:
+            t, n = time.perf_counter(), self.num_timesteps
+            if n == warmup + 1:
+                clock.before_first = t
+            elif n == warmup + 2:
+                clock.after_first = t  # (includes one env step, as every later step does)
+            if n == steps:
+                clock.end = t
+            return True
+
+    return Marks()
+
+
+def peer_kwargs(args) -> dict:
+    return {"learning_starts": args.warmup, "batch_size": args.batch, "buffer_size": 1_000_000,
+            "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [256, 256]},
+            "seed": 0, "verbose": 0}
 
 
 def worker_sb3(args) -> dict:
+    import gymnasium as gym
     import torch
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(args.threads or len(os.sched_getaffinity(0)))
+    clock = UpdateClock()
+    model = SAC("MlpPolicy", gym.make(args.env), device=args.device, **peer_kwargs(args))
+    model.learn(args.steps, callback=_peer_callback(BaseCallback, clock, args.warmup,
+                                                   args.steps))
+    return {"impl": "sb3", "algo": "sac", "seeds": 1, **clock.result(args.steps, args.warmup)}
 
-    class Clock(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.t0 = self.t1 = None
 
-        def _on_step(self) -> bool:
-            if self.num_timesteps == args.warmup:
-                self.t0 = time.perf_counter()
-            if self.num_timesteps == args.warmup + args.steps:
-                self.t1 = time.perf_counter()
-            return True
-
+def worker_sbx(args) -> dict:
     import gymnasium as gym
+    import jax
+    from sbx import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    model = SAC("MlpPolicy", gym.make(args.env), learning_starts=args.warmup,
-                batch_size=args.batch, buffer_size=1_000_000, train_freq=1, gradient_steps=1,
-                policy_kwargs={"net_arch": [256, 256]}, device=args.device, seed=0, verbose=0)
-    clock = Clock()
-    model.learn(args.warmup + args.steps, callback=clock)
-    return {"impl": "sb3", "algo": "sb3_sac", "sps": args.steps / (clock.t1 - clock.t0),
-            "seeds": 1, "aggregate_sps": args.steps / (clock.t1 - clock.t0)}
+    clock = UpdateClock()
+    model = SAC("MlpPolicy", gym.make(args.env), **peer_kwargs(args))
+    model.learn(args.steps, callback=_peer_callback(BaseCallback, clock, args.warmup,
+                                                   args.steps))
+    return {"impl": "sbx", "algo": "sac", "seeds": 1, "jax": jax.__version__,
+            "jax_devices": [str(d) for d in jax.devices()],
+            **clock.result(args.steps, args.warmup)}
 
 
-def run_worker(kind: str, algo: str, args, seeds: int = 1) -> dict:
-    cmd = [sys.executable, __file__, "--worker", kind, "--algo", algo, "--env", args.env,
-           "--steps", str(args.steps), "--threads", str(args.threads), "--batch",
-           str(args.batch), "--device", args.device, "--seeds", str(seeds)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+WORKERS = {"ours": worker_ours, "sb3": worker_sb3, "sbx": worker_sbx}
+
+
+# ----------------------------------------------------------------------------- the parent
+
+def compiles(impl: str, algo: str, args) -> bool:
+    """Whether this implementation compiles at its first update (and so has a cache)."""
+    if impl != "ours":
+        return impl == "sbx"
+    from cprl import registry
+
+    cfg = registry.make_config(algo, args.env, 0, 10**6, dict(args.set), check_env=False)
+    return bool(getattr(cfg, "fused_update", False))
+
+
+def cache_env(folder: Path) -> dict:
+    """Point every compiler cache at `folder`: torch.compile's (Inductor: FX graphs,
+    AOTAutograd, C++ kernels) and JAX's persistent cache (every compiled program kept)."""
+    return {"TORCHINDUCTOR_CACHE_DIR": str(folder / "inductor"),
+            "JAX_COMPILATION_CACHE_DIR": str(folder / "jax"),
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+
+
+def run_worker(impl: str, algo: str, args, steps: int, cache: Path, seeds: int = 1,
+               threads: int | None = None) -> dict:
+    threads = args.threads if threads is None else threads
+    cmd = [sys.executable, __file__, "--worker", impl, "--algo", algo, "--env", args.env,
+           "--steps", str(steps), "--warmup", str(args.warmup), "--threads", str(threads),
+           "--batch", str(args.batch), "--device", args.device, "--seeds", str(seeds)]
+    for key, value in args.set.items():
+        cmd += ["--set", f"{key}={value}"]
+    env = {**os.environ, **cache_env(cache)}
+    if threads:
+        env["OMP_NUM_THREADS"] = str(threads)
+    preexec = (lambda: os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:threads])) \
+        if threads else None
+    start = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env,
+                         preexec_fn=preexec)
+    wall = time.perf_counter() - start
     if out.returncode != 0:
-        raise SystemExit(f"worker {kind}/{algo} failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+        raise SystemExit(f"throughput: worker {impl}/{algo} failed:\n{out.stderr[-3000:]}")
+    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": wall}
 
 
 def median(values):
     return statistics.median(values) if values else float("nan")
 
 
-def compare_to_sb3(args) -> dict:
-    results: dict[str, list[float]] = {a: [] for a in args.algos}
-    results["sb3_sac"] = []
+def measure(args, steps: int, scratch: Path) -> dict:
+    """Every implementation, `--repeats` times, alternating; cold and warm for compilers."""
+    impls = [("ours", a) for a in args.algos] + [(p, "sac") for p in args.peers]
+    runs: dict[str, dict[str, list[dict]]] = {}
+    for impl, algo in impls:
+        name = algo if impl == "ours" else PEER_NAMES[impl]
+        runs[name] = {"warm": [], "cold": []}
+        if compiles(impl, algo, args):  # fill the warm cache, untimed
+            run_worker(impl, algo, args, steps, scratch / f"warm-{name}")
     for rep in range(args.repeats):
-        for algo in args.algos:  # A B A B: each of ours, then SB3, every repeat
-            results[algo].append(run_worker("ours", algo, args)["sps"])
-            print(f"  repeat {rep + 1}: {algo:<12} {results[algo][-1]:7.1f} steps/s",
-                  file=sys.stderr)
-            if not args.no_sb3:
-                results["sb3_sac"].append(run_worker("sb3", "sac", args)["sps"])
-                print(f"  repeat {rep + 1}: {'sb3_sac':<12} {results['sb3_sac'][-1]:7.1f} "
-                      "steps/s", file=sys.stderr)
-    ref = median(results["sb3_sac"])
-    table = {name: {"median_sps": median(v), "runs": v,
-                    "ratio_to_sb3": median(v) / ref if ref == ref else None}
-             for name, v in results.items() if v}
+        for impl, algo in impls:
+            name = algo if impl == "ours" else PEER_NAMES[impl]
+            kinds = ("cold", "warm") if compiles(impl, algo, args) else ("warm",)
+            for kind in kinds:
+                cache = (scratch / f"warm-{name}" if kind == "warm"
+                         else Path(tempfile.mkdtemp(dir=scratch, prefix=f"cold-{name}-")))
+                row = run_worker(impl, algo, args, steps, cache)
+                runs[name][kind].append(row)
+                print(f"  {steps} steps, repeat {rep + 1}: {name:<12} {kind}: "
+                      f"{row['process_s']:7.1f} s (first update {row['first_update_s']:.2f} s, "
+                      f"then {row['steady_updates_per_s']:.1f} updates/s)", file=sys.stderr)
+    return summarize(runs)
+
+
+def summarize(runs: dict[str, dict[str, list[dict]]]) -> dict:
+    """Medians per implementation, and each implementation's speed-up over each peer
+    (peer's median process time / its own)."""
+    table = {}
+    for name, kinds in runs.items():
+        warm = kinds["warm"]
+        table[name] = {
+            "process_s": median([r["process_s"] for r in warm]),
+            "first_update_s": median([r["first_update_s"] for r in warm]),
+            "steady_updates_per_s": median([r["steady_updates_per_s"] for r in warm]),
+            "cold_process_s": median([r["process_s"] for r in kinds["cold"]]) if kinds["cold"]
+            else None,
+            "cold_first_update_s": (median([r["first_update_s"] for r in kinds["cold"]])
+                                    if kinds["cold"] else None),
+            "runs": kinds}
+    for row in table.values():
+        row["speedup"] = {peer: table[peer]["process_s"] / row["process_s"]
+                          for peer in PEER_NAMES.values() if peer in table}
     return table
 
 
-def compare_vectorized(args) -> dict:
-    """K seeds in one process vs K separate single-seed processes run two at a time."""
+def markdown(table: dict, steps: int, args) -> str:
+    peers = [p for p in PEER_NAMES.values() if p in table]
+    head = ("| implementation | whole process (s) | " + " | ".join(f"× {p}" for p in peers)
+            + " | first update (s) | later updates/s |")
+    lines = [f"{args.env}, {steps:,} env steps ({args.warmup:,} random, then one update per "
+             f"step), median of {args.repeats} whole processes, warm caches:", "", head,
+             "| " + " | ".join(["---"] * (4 + len(peers))) + " |"]
+    for name, row in table.items():
+        ratios = " | ".join(f"{row['speedup'][p]:.2f}×" for p in peers)
+        lines.append(f"| {name} | {row['process_s']:.1f} | {ratios} | "
+                     f"{row['first_update_s']:.2f} | {row['steady_updates_per_s']:.1f} |")
+    compiled = {n: r for n, r in table.items() if r["cold_process_s"] is not None}
+    if compiled:
+        lines += ["", "Compilation (cold: an empty cache folder; warm: one an earlier run filled):",
+                  "", "| implementation | first update, cold (s) | first update, warm (s) | "
+                  "whole process, cold (s) | whole process, warm (s) |",
+                  "| --- | --- | --- | --- | --- |"]
+        for name, r in compiled.items():
+            lines.append(f"| {name} | {r['cold_first_update_s']:.2f} | {r['first_update_s']:.2f}"
+                         f" | {r['cold_process_s']:.1f} | {r['process_s']:.1f} |")
+    return "\n".join(lines)
+
+
+def compare_vectorized(args, steps: int, scratch: Path) -> dict:
+    """K seeds in one process against K single-seed processes run two at a time (one thread
+    each), aggregate env steps per second over whole processes on both sides."""
     k, algo = args.vectorized, args.algos[0]
     rows = {"vectorized": [], "separate": []}
     for _ in range(args.repeats):
-        # Whole-process wall time on both sides: K seeds x (warmup + steps) env steps.
         start = time.perf_counter()
-        run_worker("ours", algo, args, seeds=k)
-        rows["vectorized"].append(k * 2 * args.steps / (time.perf_counter() - start))
+        run_worker("ours", algo, args, steps, scratch / "vec", seeds=k)
+        rows["vectorized"].append(k * steps / (time.perf_counter() - start))
         start = time.perf_counter()
-        cmd = [sys.executable, __file__, "--worker", "ours", "--algo", algo, "--env", args.env,
-               "--steps", str(args.steps), "--threads", "1", "--batch", str(args.batch),
-               "--device", args.device, "--seeds", "1"]
-        pending = list(range(k))
-        running = []
+        pending, running = list(range(k)), []
+        cmd = [sys.executable, __file__, "--worker", "ours", "--algo", algo, "--env",
+               args.env, "--steps", str(steps), "--warmup", str(args.warmup), "--threads",
+               "1", "--batch", str(args.batch), "--device", args.device, "--seeds", "1"]
+        for key, value in args.set.items():
+            cmd += ["--set", f"{key}={value}"]
+        env = {**os.environ, **cache_env(scratch / "vec"), "OMP_NUM_THREADS": "1"}
         while pending or running:
             while pending and len(running) < 2:
                 pending.pop()
-                running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+                running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env))
             running[0].wait()
             running.pop(0)
-        rows["separate"].append(k * 2 * args.steps / (time.perf_counter() - start))
+        rows["separate"].append(k * steps / (time.perf_counter() - start))
     vec, sep = median(rows["vectorized"]), median(rows["separate"])
-    return {"k": k, "algo": algo, "vectorized_aggregate_sps": vec,
+    return {"k": k, "algo": algo, "steps": steps, "vectorized_aggregate_sps": vec,
             "separate_aggregate_sps": sep, "ratio": vec / sep, "runs": rows}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
     p.add_argument("--algos", nargs="+", default=["sac", "cprl"])
-    p.add_argument("--steps", type=int, default=2000, help="env steps with updates")
+    p.add_argument("--peers", nargs="*", default=list(PEERS), choices=PEERS)
+    p.add_argument("--steps", nargs="+", type=int, default=[3000, 10000],
+                   help="env steps per run, random warm-up included (one table per value)")
+    p.add_argument("--warmup", type=int, default=1000, help="uniform-random env steps first")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=0, help="torch threads, both sides (0: all)")
+    p.add_argument("--threads", type=int, default=0, help="cores and torch threads, every "
+                   "implementation (0: all cores)")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--no-sb3", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config key for our runs, e.g. --set fused_update=false")
     p.add_argument("--vectorized", type=int, default=0, metavar="K")
     p.add_argument("--json", default="benchmarks/out/throughput.json")
-    p.add_argument("--worker", choices=["ours", "sb3"], help=argparse.SUPPRESS)
+    p.add_argument("--worker", choices=list(WORKERS), help=argparse.SUPPRESS)
     p.add_argument("--algo", help=argparse.SUPPRESS)
     p.add_argument("--seeds", type=int, default=1, help=argparse.SUPPRESS)
     args = p.parse_args()
-    args.warmup = args.steps
+    from cprl.config import parse_set_args
+    from cprl.errors import ConfigError
+
+    try:
+        args.set = parse_set_args(args.set)  # strings, validated by the Config in each run
+    except ConfigError as err:
+        raise SystemExit(f"throughput: {err}") from None
 
     if args.worker:
-        result = worker_ours(args) if args.worker == "ours" else worker_sb3(args)
-        print(json.dumps(result))
+        args.steps = args.steps[0]
+        print(json.dumps(WORKERS[args.worker](args)))
         return
 
-    meta = {"env": args.env, "steps": args.steps, "batch": args.batch, "threads": args.threads,
-            "device": args.device, "cores": len(os.sched_getaffinity(0)),
-            "command": " ".join(sys.argv)}
-    if args.vectorized:
-        report = {"meta": meta, "vectorized": compare_vectorized(args)}
-        v = report["vectorized"]
-        print(f"| {v['k']} seeds of {v['algo']} | aggregate env steps/s |\n| --- | --- |\n"
-              f"| one vectorized process | {v['vectorized_aggregate_sps']:.1f} |\n"
-              f"| separate processes, two at a time | {v['separate_aggregate_sps']:.1f} |\n"
-              f"| ratio | {v['ratio']:.2f}x |")
-    else:
-        table = compare_to_sb3(args)
-        report = {"meta": meta, "results": table}
-        print(f"{args.env}, batch {args.batch}, one update per env step, "
-              f"{args.steps} steps after learning starts, median of {args.repeats}:\n")
-        print("| impl | env steps/s | ratio to SB3 SAC |\n| --- | --- | --- |")
-        for name, row in table.items():
-            ratio = "" if row["ratio_to_sb3"] is None else f"{row['ratio_to_sb3']:.2f}x"
-            print(f"| {name} | {row['median_sps']:.1f} | {ratio} |")
+    for steps in args.steps:
+        if steps <= args.warmup + 1:
+            raise SystemExit(f"throughput: --steps {steps}: must exceed --warmup + 1 "
+                             f"({args.warmup + 1})")
+    import torch
+
+    meta = {"env": args.env, "warmup": args.warmup, "batch": args.batch,
+            "threads": args.threads, "device": args.device,
+            "cores": len(os.sched_getaffinity(0)), "cpu": cpu_model(),
+            "torch": torch.__version__, "set": args.set, "command": " ".join(sys.argv)}
+    print(f"throughput: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}",
+          file=sys.stderr)
+    report: dict = {"meta": meta, "lengths": {}}
+    with tempfile.TemporaryDirectory(prefix="cprl-throughput-") as tmp:
+        scratch = Path(tmp)
+        for steps in args.steps:
+            if args.vectorized:
+                v = compare_vectorized(args, steps, scratch)
+                report["lengths"][str(steps)] = {"vectorized": v}
+                print(f"\n{args.env}, {steps:,} env steps per seed, median of {args.repeats}:\n"
+                      f"\n| {v['k']} seeds of {v['algo']} | aggregate env steps/s |\n"
+                      f"| --- | --- |\n| one vectorized process | "
+                      f"{v['vectorized_aggregate_sps']:.1f} |\n| separate processes, two at a "
+                      f"time | {v['separate_aggregate_sps']:.1f} |\n| ratio | {v['ratio']:.2f}× |")
+                continue
+            table = measure(args, steps, scratch)
+            report["lengths"][str(steps)] = table
+            print("\n" + markdown(table, steps, args))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
 
