@@ -137,6 +137,15 @@ def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
     return rows
 
 
+def constraint_side(gap: float, band: float) -> str:
+    """Where a bound's mean lies against its constraint (bound >= level). Dual descent holds
+    a met constraint at equality, so a gap inside the band is "on" it: a hair below is
+    noise, not a broken constraint."""
+    if abs(gap) <= band:
+        return "on the constraint"
+    return "above: constraint met" if gap > 0 else "below: constraint broken"
+
+
 def _bound_rows_at(sweep, runs, env, grid, final_window, reps, seed):
     rows = []
     where = f" at {grid.replace(',', ', ')}" if grid else ""
@@ -160,12 +169,12 @@ def _bound_rows_at(sweep, runs, env, grid, final_window, reps, seed):
         band = BOUND_TOLERANCE * abs(level)
         verdict = HOLDS if (-band <= lo and hi <= band) else (
             FAILS if (lo > band or hi < -band) else UNCLEAR)
-        met = "met" if x.mean() >= level else "broken"
+        side = constraint_side(gap.mean(), band)
         rows.append([sweep, f"{label} converges to {constraint}{where}", env,
                      f"final-window train.csv mean − {constraint}", x.mean(), level,
                      gap.mean(), lo, hi, x.size, 0, verdict,
-                     f"{label} {_text(x.mean(), 2)} against {constraint}: {level:g} (constraint "
-                     f"{met}); gap {_text(gap.mean(), 2)} [{_text(lo, 2)}, {_text(hi, 2)}], "
+                     f"{label} {_text(x.mean(), 2)} against {constraint}: {level:g} ({side}); "
+                     f"gap {_text(gap.mean(), 2)} [{_text(lo, 2)}, {_text(hi, 2)}], "
                      f"band ±{band:.2g}"])
     return rows
 

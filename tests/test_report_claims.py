@@ -114,6 +114,16 @@ def test_bound_claims_from_train_csv_final_window(tmp_path):
     assert kl["cprl"] < 0  # drawn as −KL, as in Fig. D8
 
 
+@pytest.mark.parametrize("gap, band, side", [
+    (-0.0003, 0.5, "on the constraint"),  # a hair below, as the default KL bound ends
+    (0.3, 0.5, "on the constraint"),
+    (0.9, 0.14, "above: constraint met"),
+    (-0.88, 0.14, "below: constraint broken"),  # the InfoNCE bound at I_n = -1
+])
+def test_a_bound_inside_the_band_is_on_its_constraint_not_broken(gap, band, side):
+    assert claims.constraint_side(gap, band) == side
+
+
 def test_reference_is_dashed_marked_and_left_out_of_the_bold_rule():
     finals = _finals([("cprl", "Hopper-v5", 0, 10.0), ("cprl", "Hopper-v5", 1, 12.0),
                       ("sac", "Hopper-v5", 0, 5.0), ("sac", "Hopper-v5", 1, 7.0),
