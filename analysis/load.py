@@ -48,7 +48,7 @@ PROVENANCE_FILE = "provenance.json"
 NOT_GRID_KEYS = frozenset({
     "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
     "logdir", "log_dir", "trial", "trial_id", "trial_name", "resume", "restart", "address",
-    "checkpoint_every", "log_every", "wall_s", "tensorboard",
+    "checkpoint_every", "log_every", "wall_s", "tensorboard", "fused_update",
 })
 KEY_COLUMNS = ("sweep", "algo", "env", "grid", "seed")
 

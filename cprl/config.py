@@ -139,6 +139,9 @@ class Config(BaseModel):
                       ] = Field("cpu", pattern=r"^(cpu$|cuda)")
     threads: int = Field(0, ge=0)  # 0: OMP_NUM_THREADS, else shared cores (cores.py)
     tensorboard: bool = True  # RUN_DIR/tb/: the CSV rows as TensorBoard scalars (logger.py)
+    # The whole update as one torch.compile graph (cprl/fused.py); false: the eager update,
+    # the reference. Not for lzsac (its bonus is numpy between the phases).
+    fused_update: bool = False
 
     # --- reading and checking ---
 
@@ -166,6 +169,9 @@ class Config(BaseModel):
             raise ConfigError("dual_init", "must satisfy 0 < dual_min <= dual_init <= dual_max")
         if self.lz_window_max < self.lz_window_min:
             raise ConfigError("lz_window_max", f"must be >= lz_window_min={self.lz_window_min}")
+        if self.fused_update and self.algo == "lzsac":
+            raise ConfigError("fused_update", "lzsac has no fused update: its compression "
+                              "bonus is computed in numpy between the two phases")
         return self
 
     @classmethod

@@ -100,6 +100,8 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
         """frozen: the weights are constants of this loss (no weight gradients computed)."""
+        if torch.compiler.is_compiling():  # the fused update: plain ops, for Inductor to fuse
+            return self.forward_reference(x, frozen)
         params = []
         for layer in self.layers:
             params += [layer.weight, layer.bias]
@@ -107,11 +109,16 @@ class EnsembleMLP(nn.Module):
             params = [p.detach() for p in params]
         return _EnsembleMLPFunction.apply(x, *params)
 
-    def forward_reference(self, x: torch.Tensor) -> torch.Tensor:
+    def forward_reference(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
         """The same network through autograd, layer by layer (the tests' reference)."""
-        x = F.relu(self.layers[0](x))
-        x = F.relu(self.layers[1](x))
-        return self.layers[2](x)
+        for i, layer in enumerate(self.layers):
+            w, b = layer.weight, layer.bias
+            if frozen:
+                w, b = w.detach(), b.detach()
+            x = torch.baddbmm(b, x, w)
+            if i < len(self.layers) - 1:
+                x = F.relu(x)
+        return x
 
 
 class TwinCritic(nn.Module):

@@ -82,9 +82,10 @@ def cpu_model() -> str:
 
 
 def attempt(threads: int, device: str, start_step: int, extra_packages: tuple[str, ...] = (),
-            code_root: Path | None = None) -> dict:
-    """One attempt's entry, read off this process now."""
-    return {
+            code_root: Path | None = None, update: str | None = None) -> dict:
+    """One attempt's entry, read off this process now. `update`: "eager" or "fused" (the
+    `fused_update` path, which a resume may change), for the harness's own runs."""
+    entry = {
         "recorded": "at run time",
         "start_time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "start_step": int(start_step),
@@ -94,6 +95,9 @@ def attempt(threads: int, device: str, start_step: int, extra_packages: tuple[st
         "threads": int(threads),
         "device": str(device),
     }
+    if update is not None:
+        entry["update"] = update
+    return entry
 
 
 def read(run_dir: Path) -> dict | None:

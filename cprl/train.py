@@ -222,6 +222,11 @@ def _save_npz(path: Path, arrays: dict) -> None:
     write_atomic(path, buf.getvalue())
 
 
+# Keys that say how the update runs, not what it computes: a resume may change them (either
+# path's checkpoint resumes in the other), and provenance.json records each attempt's.
+HOW_KEYS = ("fused_update",)
+
+
 def _check_existing(run_dir: Path, cfg: Config) -> None:
     """Refuse a run folder that holds a different run."""
     path = run_dir / "config.json"
@@ -235,6 +240,8 @@ def _check_existing(run_dir: Path, cfg: Config) -> None:
         raise RunConflictError(f"{path}: unreadable config ({err}); use another --out") from None
     new = cfg.to_dict()
     for key in new:
+        if key in HOW_KEYS:
+            continue
         if old.get(key) != new[key]:
             raise RunConflictError(
                 f"{run_dir}: holds a run with {key}={old.get(key)!r}, not {new[key]!r}; "
@@ -337,7 +344,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         if core_share is not None:
             torch.set_num_threads(resolve_threads(0, core_share.live_runs())[0])
         # provenance.json: one entry per attempt (a start from step 0 begins the file anew).
-        entry = provenance.attempt(torch.get_num_threads(), cfg.device, step)
+        entry = provenance.attempt(torch.get_num_threads(), cfg.device, step,
+                                   update="fused" if cfg.fused_update else "eager")
         for d in run_dirs:
             provenance.record(d, entry, fresh=step == 0)
         while step < cfg.steps:

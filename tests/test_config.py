@@ -67,7 +67,8 @@ OLD_CONFIG_JSON = """{
   "checkpoint_every": 50000,
   "device": "cpu",
   "threads": 0,
-  "tensorboard": true
+  "tensorboard": true,
+  "fused_update": false
 }
 """
 OLD_CALL = ("rpc", "Pendulum-v1", 3, 5000, {"I_n": "-2", "seeds": "3,4", "target_entropy": "none",
@@ -89,7 +90,8 @@ def test_config_json_keeps_its_keys_and_values():
     assert cfg.seed_list == [3, 4]
 
 
-@pytest.mark.parametrize("key, default", [("lz_bonus", "saved"), ("tensorboard", True)])
+@pytest.mark.parametrize("key, default", [("lz_bonus", "saved"), ("tensorboard", True),
+                                          ("fused_update", False)])
 def test_old_config_json_without_a_newer_key_loads_with_its_default(key, default):
     data = json.loads(OLD_CONFIG_JSON)
     del data[key]

@@ -36,6 +36,7 @@ LAYERS = {
     "cprl.logger": 1,
     "cprl.provenance": 1,
     "cprl.agents": 2,
+    "cprl.fused": 2,
     "cprl.agents.*": 2,
     "cprl.registry": 3,
     "cprl.policy": 3,

@@ -53,6 +53,9 @@ class LatentSAC(SAC):
         z_both = mean + std * streams.normal(2 * b, self.cfg.latent_dim)
         return z_both[:, :b], z_both[:, b:], mean[:, b:], std[:, b:]
 
+    def update_noise_shapes(self, batch_size: int) -> list[tuple[int, ...]]:
+        return [(2 * batch_size, self.cfg.latent_dim)] + super().update_noise_shapes(batch_size)
+
     def represent(self, batch: Batch, streams: SeedStreams) -> Representation:
         # Only z' is used (pi acts on it), but z is drawn too so every latent method
         # consumes the same random numbers; the encoder learns through the actor loss.

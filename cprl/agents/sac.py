@@ -83,6 +83,11 @@ class SAC(nn.Module):
             (list(self.dual_parameters()), cfg.dual_lr)])
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
+        self.fused = None
+        if cfg.fused_update:
+            from cprl.fused import FusedUpdate
+
+            self.fused = FusedUpdate(self)
 
     # ----- hooks: SAC's own choices; methods override these -----
     policy_input_dim = property(lambda self: self.obs_dim)
@@ -155,45 +160,73 @@ class SAC(nn.Module):
 
     # ----- one gradient step: Algorithm C1 lines 5-9 -----
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
-        cfg = self.cfg
-        rep = self.represent(batch, streams)
-        next_action, next_log_prob = self.policy.sample(
-            rep.next_policy_input, streams.normal(batch.obs.shape[1], self.act_dim))
+        if self.fused is not None:  # the same update as one compiled graph (cprl/fused.py)
+            return self.fused.update(batch, streams)
+        rep, next_action, next_log_prob = self.sample_next(batch, streams)
         temperature = self.log_temperature.detach().exp().unsqueeze(-1)  # epsilon, [K, 1]
 
-        # Critic, Eq. C2-C3: y = r* + gamma (1 - d) (min_i Qbar_i(s', a') - eps log pi(a'|z'))
-        with torch.no_grad():
-            q_next = self.critic_target(batch.next_obs, next_action).min(dim=1).values
-            soft_value = q_next - temperature * next_log_prob
-            soft_value = soft_value + temperature * self.target_bonus(batch, next_action)
-            target = (self.shaped_reward(batch, rep)
-                      + cfg.gamma * (1.0 - batch.terminated) * soft_value)
-        q = self.critic(batch.obs, batch.action)  # [K, 2, B]
-        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(-1).sum(1)  # per seed, [K]
+        critic_loss = self.critic_loss(batch, rep, next_action, next_log_prob, temperature,
+                                       self.target_bonus(batch, next_action))
         self.critic_optim.zero_grad()
         critic_loss.sum().backward()
         self.critic_optim.step()
 
-        # Actor (+ encoder, model, score), Eq. C5 with the RPC index shift (states s'):
-        # L = mean[eps log pi(a'|z') - min_i Q_i(s', a')] + the method's terms.
-        q_pi = self.critic(batch.next_obs, next_action, frozen=True).min(dim=1).values
-        policy_loss = (temperature * next_log_prob - q_pi
-                       - temperature * self.actor_bonus(batch, next_action)).mean(-1)
-        actor_loss = policy_loss + self.representation_loss(rep)  # [K]
-
-        # Temperature (SAC) and the method's multipliers (Eq. C7-C8), log-parameterized; they
-        # see the actor's terms as constants, so one backward serves all of them.
-        entropy_gap = (next_log_prob.detach() + self.target_entropy).mean(-1)
-        temperature_loss = -self.log_temperature.exp() * entropy_gap
+        # The actor loss sees the critic after its step (Algorithm C1's order).
+        actor_loss, total_loss = self.actor_loss(batch, rep, next_action, next_log_prob,
+                                                 temperature,
+                                                 self.actor_bonus(batch, next_action))
         self.actor_optim.zero_grad()
-        (actor_loss + temperature_loss + self.dual_loss(rep)).sum().backward()
+        total_loss.backward()
         self.actor_optim.step()
         self.clamp_duals()
 
         # Target critic EMA, Eq. C6.
         with torch.no_grad():
-            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+            torch._foreach_lerp_(self._target_params, self._critic_params, self.cfg.tau)
+        return self.update_metrics(critic_loss, actor_loss, temperature, rep)
 
+    def sample_next(self, batch: Batch, streams: SeedStreams):
+        """The method's representation, and a' ~ pi(.|z') with log pi(a'|z') (z' = s' for
+        SAC): what both losses read. Draws every random number of the update, in order."""
+        rep = self.represent(batch, streams)
+        next_action, next_log_prob = self.policy.sample(
+            rep.next_policy_input, streams.normal(batch.obs.shape[1], self.act_dim))
+        return rep, next_action, next_log_prob
+
+    def update_noise_shapes(self, batch_size: int) -> list[tuple[int, ...]]:
+        """The shapes of `sample_next`'s draws from `streams.normal`, in order (per seed):
+        the fused update draws them beforehand. Methods whose `represent` draws add theirs."""
+        return [(batch_size, self.act_dim)]
+
+    def critic_loss(self, batch: Batch, rep: Representation, next_action: torch.Tensor,
+                    next_log_prob: torch.Tensor, temperature: torch.Tensor,
+                    target_bonus: torch.Tensor | float) -> torch.Tensor:
+        """Eq. C2-C3, per seed [K]: sum over the twins of mean (Q_i(s, a) - y)^2, with
+        y = r* + gamma (1 - d) (min_i Qbar_i(s', a') - eps log pi(a'|z') + eps bonus)."""
+        with torch.no_grad():
+            q_next = self.critic_target(batch.next_obs, next_action).min(dim=1).values
+            soft_value = q_next - temperature * next_log_prob + temperature * target_bonus
+            target = (self.shaped_reward(batch, rep)
+                      + self.cfg.gamma * (1.0 - batch.terminated) * soft_value)
+        q = self.critic(batch.obs, batch.action)  # [K, 2, B]
+        return (q - target.unsqueeze(1)).pow(2).mean(-1).sum(1)
+
+    def actor_loss(self, batch: Batch, rep: Representation, next_action: torch.Tensor,
+                   next_log_prob: torch.Tensor, temperature: torch.Tensor,
+                   actor_bonus: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor (+ encoder, model, score), Eq. C5 with the RPC index shift (states s'):
+        L = mean[eps log pi(a'|z') - min_i Q_i(s', a') - eps bonus] + the method's terms,
+        per seed [K]; and the scalar whose one backward trains the actor, the temperature
+        and the multipliers (Eq. C7-C8). Those see the actor's terms as constants, and the
+        actor sees the critic as one."""
+        q_pi = self.critic(batch.next_obs, next_action, frozen=True).min(dim=1).values
+        policy_loss = (temperature * next_log_prob - q_pi - temperature * actor_bonus).mean(-1)
+        actor_loss = policy_loss + self.representation_loss(rep)  # [K]
+        entropy_gap = (next_log_prob.detach() + self.target_entropy).mean(-1)
+        temperature_loss = -self.log_temperature.exp() * entropy_gap
+        return actor_loss, (actor_loss + temperature_loss + self.dual_loss(rep)).sum()
+
+    def update_metrics(self, critic_loss, actor_loss, temperature, rep) -> dict:
         metrics = {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(),
                    "entropy_coef": temperature.squeeze(-1)}
         for name, value in rep.terms.items():
@@ -201,6 +234,11 @@ class SAC(nn.Module):
                 metrics[name] = value.detach().mean(-1)
         metrics.update(self.dual_values())
         return metrics
+
+    def forward(self, phase: str, *args):
+        """`torch.func.functional_call` runs a module's forward: the fused update calls the
+        phases above through it, with the parameters as explicit tensors."""
+        return getattr(self, phase)(*args)
 
     # ----- checkpoints -----
     def checkpoint_state(self) -> dict:

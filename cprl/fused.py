@@ -1,0 +1,142 @@
+"""The fused update (`fused_update: true`): `SAC.update` as one torch.compile graph.
+
+It computes the eager update (Algorithm C1 lines 5-9, `cprl/agents/sac.py`) from the same
+phase methods, `sample_next`, `critic_loss` and `actor_loss`, so no equation is written twice.
+What changes is how they run:
+
+- the phases are called with the parameters as explicit tensors (`torch.func.functional_call`)
+  and differentiated by `torch.func.grad`, so both backward passes live in the graph;
+- Adam (bias-corrected, no weight decay: `LeanAdam`'s update on `LeanAdam`'s own state), the
+  dual clipping and the target EMA are written out, in place, in the same graph;
+- torch.compile then traces the whole step once (the MLPs as plain ops: see
+  `EnsembleMLP.forward`) and Inductor fuses its elementwise work around the matmuls.
+
+The order is Algorithm C1's: the critic steps first, and the actor loss sees the updated
+critic. The random numbers are drawn eagerly before the graph, from the same streams and in
+the same order as the eager update (`update_noise_shapes`), so both paths see the same noise.
+Numerics differ only by fp32 rounding (fused kernels sum in another order); the tests hold
+100 updates of both paths within a stated tolerance. The optimizer state is `LeanAdam`'s, so
+a checkpoint of either path resumes in the other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.func import functional_call, grad
+
+from cprl.buffer import Batch
+from cprl.rng import SeedStreams
+
+
+class GivenNoise:
+    """Pre-drawn standard normals, handed out in order through the `normal(*shape)` call
+    that `sample_next` makes on a SeedStreams. A shape that differs from the one drawn means
+    `update_noise_shapes` no longer matches the method's draws: an error, never silent."""
+
+    def __init__(self, tensors: list[torch.Tensor]):
+        self.tensors, self.used = tensors, 0
+
+    def normal(self, *shape: int) -> torch.Tensor:
+        if self.used >= len(self.tensors):
+            raise RuntimeError("the update drew more normals than update_noise_shapes lists")
+        x = self.tensors[self.used]
+        if tuple(x.shape[1:]) != shape:
+            raise RuntimeError(f"draw {self.used} has shape {tuple(x.shape[1:])}, the update "
+                               f"asked for {shape}: update_noise_shapes is out of date")
+        self.used += 1
+        return x
+
+
+def adam_(params, grads, exp_avgs, exp_avg_sqs, step, lr, betas, eps) -> None:
+    """One Adam step in place (Kingma & Ba 2015, bias-corrected, no weight decay), as
+    `torch._fused_adam_` computes it. `step`: the group's step count, already incremented."""
+    beta1, beta2 = betas
+    bias1 = 1.0 - beta1 ** step
+    bias2_sqrt = (1.0 - beta2 ** step).sqrt()
+    for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs, strict=True):
+        m.lerp_(g, 1.0 - beta1)
+        v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
+        p.sub_(lr * m / (bias1 * (v.sqrt() / bias2_sqrt + eps)))
+
+
+class FusedUpdate:
+    def __init__(self, agent):
+        self.agent = agent
+        names = {id(p): n for n, p in agent.named_parameters()}
+        self.critic_optim, self.actor_optim = agent.critic_optim, agent.actor_optim
+        for group in self.critic_optim.groups + self.actor_optim.groups:
+            group["names"] = [names[id(p)] for p in group["params"]]
+        self.target_names = [names[id(p)] for p in agent._target_params]
+        self.dual_names = {names[id(p)] for p in agent.dual_parameters()}
+
+        # Everything the graph reads and writes, as plain tensors that share the parameters'
+        # and the optimizers' storage (detached, so the graph may update them in place;
+        # loading a checkpoint copies into the same storage, so they stay valid).
+        def side(optim):
+            return [([p.detach() for p in g["params"]], g["exp_avg"], g["exp_avg_sq"],
+                     g["step_counts"]) for g in optim.groups]
+        self.state = (side(self.critic_optim), side(self.actor_optim),
+                      [p.detach() for p in agent._target_params])
+        self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
+
+    def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
+        b = batch.action.shape[1]
+        noise = [streams.normal(*shape) for shape in self.agent.update_noise_shapes(b)]
+        return self.compiled(*self.state, batch.obs_pair, batch.action, batch.reward,
+                             batch.terminated, noise)
+
+    def step(self, critic_state, actor_state, target, obs_pair, action, reward, terminated,
+             noise):
+        agent, cfg = self.agent, self.agent.cfg
+        batch = Batch(obs_pair, action, reward, terminated)
+        params = {}
+        for optim, state in ((self.critic_optim, critic_state), (self.actor_optim, actor_state)):
+            for group, (tensors, *_) in zip(optim.groups, state, strict=True):
+                params.update(zip(group["names"], tensors, strict=True))
+        params.update(zip(self.target_names, target, strict=True))
+
+        def call(phase, values, *args):
+            return functional_call(agent, values, (phase, *args))
+
+        # Representation and a' ~ pi(.|z') at the current actor: constants of the critic loss.
+        rep, next_action, next_log_prob = call("sample_next", params, batch, GivenNoise(noise))
+        temperature = params["log_temperature"].exp().unsqueeze(-1)  # epsilon, [K, 1]
+
+        # Critic: gradient of Eq. C2-C3, then its Adam step.
+        def critic_objective(critic_params):
+            loss = call("critic_loss", {**params, **critic_params}, batch, rep, next_action,
+                        next_log_prob, temperature, agent.target_bonus(batch, next_action))
+            return loss.sum(), loss
+        critic_params = {n: params[n] for g in self.critic_optim.groups for n in g["names"]}
+        critic_grads, critic_loss = grad(critic_objective, has_aux=True)(critic_params)
+        self._adam(self.critic_optim, critic_state, critic_grads)
+
+        # Actor, encoder/model/score, temperature and multipliers: one gradient of the same
+        # scalar as the eager backward, at the updated critic (params holds its tensors).
+        def actor_objective(actor_params):
+            values = {**params, **actor_params}
+            rep_a, action_a, log_prob_a = call("sample_next", values, batch, GivenNoise(noise))
+            actor_loss, total = call("actor_loss", values, batch, rep_a, action_a, log_prob_a,
+                                     temperature, agent.actor_bonus(batch, action_a))
+            return total, actor_loss
+        actor_params = {n: params[n] for g in self.actor_optim.groups for n in g["names"]}
+        actor_grads, actor_loss = grad(actor_objective, has_aux=True)(actor_params)
+        self._adam(self.actor_optim, actor_state, actor_grads)
+        lo, hi = math.log(cfg.dual_min), math.log(cfg.dual_max)
+        for name in self.dual_names:
+            params[name].clamp_(lo, hi)
+
+        torch._foreach_lerp_(target, [params[n.replace("critic_target.", "critic.", 1)]
+                                      for n in self.target_names], cfg.tau)  # Eq. C6
+
+        return call("update_metrics", params, critic_loss, actor_loss, temperature, rep)
+
+    @staticmethod
+    def _adam(optim, state, grads) -> None:
+        for group, (tensors, exp_avgs, exp_avg_sqs, step) in zip(optim.groups, state,
+                                                                  strict=True):
+            step.add_(1.0)
+            adam_(tensors, [grads[n] for n in group["names"]], exp_avgs, exp_avg_sqs,
+                  step[0], group["lr"], optim.betas, optim.eps)

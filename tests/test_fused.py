@@ -1,0 +1,210 @@
+"""The fused update (`fused_update: true`, cprl/fused.py) against the eager update, the
+reference: from the same state and the same batches, 100 updates of each give the same
+parameters, losses and multipliers within fp32 rounding, for every method it supports and
+for K = 1 and K = 3 seeds; checkpoints of either path resume in the other.
+
+Tolerance: after 100 updates every parameter, Adam moment, loss and multiplier agrees to
+TOL_ABS + TOL_REL * |eager value|. The fused graph sums in another order than the eager
+kernels (fused elementwise chains, its own Adam arithmetic), so the paths part by a few fp32
+ulps per update and the gap grows slowly; a wrong term, sign or order of phases (e.g. the
+actor seeing the critic before its step) shows up as differences of 1e-3 and more at once.
+
+Each case compiles a graph (tens of seconds on these 2-core machines): the tests are grouped
+so an xdist worker compiles each (method, K) once.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from cprl.agents.sac import SAC
+from cprl.buffer import Batch
+from cprl.errors import ConfigError
+from cprl.fused import GivenNoise, adam_
+from cprl.optim import LeanAdam
+from cprl.registry import get, make_config
+from cprl.rng import SeedStreams
+
+OBS, ACT, B, HIDDEN = 11, 3, 8, 16
+FUSED_METHODS = ("sac", "cprl", "rpc", "vib", "non_infonce", "non_cp")
+TOL_ABS, TOL_REL = 2e-5, 1e-4
+CPU = torch.device("cpu")
+
+
+@pytest.fixture(autouse=True)
+def many_graphs():
+    """One process compiles a graph per agent it makes (the guards hold the parameters'
+    shapes); a training process makes one, these tests a dozen, more than Dynamo keeps by
+    default (8, after which it would run the step eagerly)."""
+    with torch._dynamo.config.patch(recompile_limit=64):
+        yield
+
+
+def agents(algo: str, k: int):
+    seeds = list(range(k))
+    overrides = {"hidden_size": HIDDEN, "latent_dim": 4}
+    if k > 1:
+        overrides["seeds"] = seeds
+    if algo == "cprl":  # multipliers that move: start them where the duals matter
+        overrides.update(dual_init=1.0, dual_lr=1e-2)
+    eager = get(algo)(make_config(algo, "Hopper-v5", 0, 1000, overrides), OBS, ACT, seeds, CPU)
+    fused = get(algo)(make_config(algo, "Hopper-v5", 0, 1000,
+                                  {**overrides, "fused_update": True}), OBS, ACT, seeds, CPU)
+    return eager, fused
+
+
+def batches(k: int, n: int):
+    g = torch.Generator().manual_seed(123)
+    return [Batch.from_parts(torch.randn(k, B, OBS, generator=g),
+                             torch.rand(k, B, ACT, generator=g) * 2 - 1,
+                             torch.randn(k, B, generator=g),
+                             (torch.rand(k, B, generator=g) < 0.2).float(),
+                             torch.randn(k, B, OBS, generator=g)) for _ in range(n)]
+
+
+def assert_close(eager, fused, what):
+    gap = (eager - fused).abs()
+    bound = TOL_ABS + TOL_REL * eager.abs()
+    worst = (gap - bound).max().item()
+    assert worst <= 0, f"{what}: differs by {gap.max().item():.3g} (bound {TOL_ABS} + " \
+                       f"{TOL_REL}|x|)"
+
+
+def assert_same_state(eager: SAC, fused: SAC):
+    for (name, p), q in zip(eager.named_parameters(), fused.parameters(), strict=True):
+        assert_close(p.detach(), q.detach(), name)
+    for optim_e, optim_f in ((eager.critic_optim, fused.critic_optim),
+                             (eager.actor_optim, fused.actor_optim)):
+        for ge, gf in zip(optim_e.groups, optim_f.groups, strict=True):
+            for key in ("exp_avg", "exp_avg_sq"):
+                for i, (a, b) in enumerate(zip(ge[key], gf[key], strict=True)):
+                    assert_close(a, b, f"Adam {key} {i}")
+            assert torch.equal(ge["step_counts"], gf["step_counts"])
+
+
+@pytest.mark.xdist_group("fused")
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("algo", FUSED_METHODS)
+def test_100_fused_updates_match_the_eager_update(algo, k):
+    eager, fused = agents(algo, k)
+    fused.load_state_dict(eager.state_dict())
+    streams_e, streams_f = SeedStreams(list(range(k)), CPU), SeedStreams(list(range(k)), CPU)
+    data = batches(k, 100)
+    eager.update(data[0], streams_e)
+    fused.update(data[0], streams_f)  # compiles (a new agent: new shapes and guards)
+    with torch._dynamo.config.patch(error_on_recompile=True):  # then one graph, reused
+        for batch in data[1:]:
+            metrics_e = eager.update(batch, streams_e)
+            metrics_f = fused.update(batch, streams_f)
+            assert metrics_e.keys() == metrics_f.keys()
+    for name in metrics_e:  # losses, temperature and multipliers of the 100th update
+        assert_close(metrics_e[name], metrics_f[name], name)
+    assert_same_state(eager, fused)
+    # Both consumed the same random numbers: the streams are in the same state.
+    for a, b in zip(streams_e.generators, streams_f.generators, strict=True):
+        assert torch.equal(a.get_state(), b.get_state())
+    # And the paths did not stand still: the parameters moved from their start.
+    start = agents(algo, k)[0]
+    moved = max((p - q).abs().max().item()
+                for p, q in zip(start.parameters(), fused.parameters(), strict=True))
+    assert moved > 1e-2
+
+
+@pytest.mark.xdist_group("fused")
+def test_checkpoints_of_either_path_resume_in_the_other():
+    eager, fused = agents("cprl", 1)
+    data = batches(1, 40)
+    streams = SeedStreams([0], CPU)
+    for batch in data[:20]:
+        eager.update(batch, streams)
+    fused.load_checkpoint_state(eager.checkpoint_state())  # eager -> fused
+    streams_f = SeedStreams([0], CPU)
+    streams_f.load_state_dict(streams.state_dict())
+    for batch in data[20:]:
+        eager.update(batch, streams)
+        fused.update(batch, streams_f)
+    assert_same_state(eager, fused)
+    back, _ = agents("cprl", 1)
+    back.load_checkpoint_state(fused.checkpoint_state())  # fused -> eager
+    assert_same_state(fused, back)
+
+
+def test_lzsac_has_no_fused_update():
+    with pytest.raises(ConfigError, match="^fused_update: lzsac has no fused update"):
+        make_config("lzsac", "Hopper-v5", 0, 1000, {"fused_update": True})
+
+
+def test_given_noise_refuses_a_draw_it_was_not_given():
+    noise = GivenNoise([torch.zeros(1, 8, 3)])
+    with pytest.raises(RuntimeError, match="update_noise_shapes is out of date"):
+        noise.normal(8, 4)
+    noise.normal(8, 3)
+    with pytest.raises(RuntimeError, match="more normals than"):
+        noise.normal(8, 3)
+
+
+@pytest.mark.parametrize("algo", FUSED_METHODS)
+def test_update_noise_shapes_list_the_eager_draws(algo):
+    """The eager update's draws from streams.normal, recorded, are what the fused path
+    draws beforehand."""
+    eager, _ = agents(algo, 2)
+    drawn = []
+
+    class Recording(SeedStreams):
+        def normal(self, *shape):
+            drawn.append(shape)
+            return super().normal(*shape)
+
+    streams = Recording([0, 1], CPU)
+    eager.update(batches(2, 1)[0], streams)
+    assert drawn == eager.update_noise_shapes(B)
+
+
+def test_written_out_adam_is_lean_adam():
+    torch.manual_seed(0)
+    params = [torch.nn.Parameter(torch.randn(5, 4)), torch.nn.Parameter(torch.randn(3))]
+    copies = [p.detach().clone() for p in params]
+    optim = LeanAdam([(params, 3e-3)])
+    m = [torch.zeros_like(p) for p in copies]
+    v = [torch.zeros_like(p) for p in copies]
+    step = torch.zeros(())
+    for _ in range(50):
+        grads = [torch.randn_like(p) for p in copies]
+        for p, g in zip(params, grads, strict=True):
+            p.grad = g.clone()
+        optim.step()
+        step.add_(1.0)
+        adam_(copies, grads, m, v, step, 3e-3, optim.betas, optim.eps)
+    for p, q in zip(params, copies, strict=True):
+        torch.testing.assert_close(p.detach(), q, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.xdist_group("fused")
+def test_a_run_started_eager_resumes_fused_and_provenance_says_so(tmp_path):
+    """An eager run stopped after its checkpoint resumes with fused_update: true from it
+    (the key is how, not what, so the resume is not refused), logs every row once, and
+    provenance.json names each attempt's path."""
+    from cprl.train import train
+
+    tiny = {"learning_starts": 100, "batch_size": 8, "eval_every": 100, "eval_episodes": 1,
+            "log_every": 50, "checkpoint_every": 100, "hidden_size": 16, "threads": 1,
+            "tensorboard": False}
+    out = tmp_path / "run"
+    cfg = make_config("sac", "InvertedPendulum-v5", 0, 300, tiny)
+    stop_after_checkpoint = iter([False] * 199 + [True])
+    train(cfg, out, checkpoint_dir=out / "checkpoint", progress=False,
+          should_stop=lambda: next(stop_after_checkpoint))
+    result = train(make_config("sac", "InvertedPendulum-v5", 0, 300,
+                               {**tiny, "fused_update": True}),
+                   out, checkpoint_dir=out / "checkpoint", progress=False)
+    assert result.step == 300
+    import csv
+    import json
+
+    with open(out / "eval.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == [100, 200, 300]
+    with open(out / "train.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == [150, 200, 250, 300]
+    attempts = json.loads((out / "provenance.json").read_text())["attempts"]
+    assert [(a["start_step"], a["update"]) for a in attempts] == [(0, "eager"), (200, "fused")]
