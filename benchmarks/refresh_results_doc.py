@@ -50,10 +50,33 @@ def attempt_seconds(attempt: dict) -> float | None:
             - datetime.fromisoformat(attempt["started"])).total_seconds()
 
 
+def logged_training_seconds(run_dir: Path) -> float | None:
+    """The time of the steps that train.csv keeps: each row covers the `step` interval since
+    the row before at its `sps`. Attempts cut off by a session's end count here for the
+    steps up to the checkpoint their successor resumed from (the later rows were dropped at
+    the resume); the random warm-up steps and the evaluations are not in any row."""
+    import csv
+
+    path = run_dir / "train.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        rows = [(int(r["step"]), float(r["sps"])) for r in csv.DictReader(f) if r.get("sps")]
+    if not rows:
+        return None
+    config = run_dir / "config.json"
+    log_every = json.loads(config.read_text()).get("log_every", 1000) if config.exists() else 1000
+    seconds, previous = 0.0, rows[0][0] - log_every  # the first row covers one log interval
+    for step, sps in rows:
+        seconds += (step - previous) / sps
+        previous = step
+    return seconds
+
+
 def cost_table(sweep_dir: Path) -> str:
-    rows = ["| run | seeds | status | wall time (min) | attempts |",
-            "| --- | --- | --- | --- | --- |"]
-    total = 0.0
+    rows = ["| run | seeds | status | wall time (min) | attempts | train.csv time (min) |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    total, logged_total = 0.0, 0.0
     for record_path in sorted(sweep_dir.glob(".groups/*/trial.json")):
         record = json.loads(record_path.read_text())
         seconds = [attempt_seconds(a) for a in record.get("attempts", [])]
@@ -62,8 +85,12 @@ def cost_table(sweep_dir: Path) -> str:
         grid = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
                          for k, v in (record.get("grid") or {}).items())
         label = f"{record['algo']} {record['env']}" + (f" ({grid})" if grid else "")
+        run_dirs = record.get("run_dirs") or []
+        logged = logged_training_seconds(sweep_dir / run_dirs[0]) if run_dirs else None
+        logged_total += logged or 0.0
         rows.append(f"| {label} | {len(record['seeds'])} (one process)"
-                    f" | {record['status']} | {done / 60:.0f} | {len(seconds)} |")
+                    f" | {record['status']} | {done / 60:.0f} | {len(seconds)} | "
+                    f"{'' if logged is None else f'{logged / 60:.0f}'} |")
     ref_total = 0.0
     for config_path in sorted(sweep_dir.glob("*/config.json")):
         config = json.loads(config_path.read_text())
@@ -74,10 +101,13 @@ def cost_table(sweep_dir: Path) -> str:
         if wall is None:
             continue
         ref_total += wall
+        logged = logged_training_seconds(config_path.parent)
         rows.append(f"| {config['algo']} {config['env']} (reference) | seed {config['seed']} | "
-                    f"finished | {wall / 60:.0f} | 1 |")
-    rows.append(f"| **sweep trials, summed** | | | **{total / 60:.0f}** | |")
-    rows.append(f"| **SB3 reference, summed** | | | **{ref_total / 60:.0f}** | |")
+                    f"finished | {wall / 60:.0f} | 1 | "
+                    f"{'' if logged is None else f'{logged / 60:.0f}'} |")
+    rows.append(f"| **sweep trials, summed** | | | **{total / 60:.0f}** | | "
+                f"**{logged_total / 60:.0f}** |")
+    rows.append(f"| **SB3 reference, summed** | | | **{ref_total / 60:.0f}** | | |")
     return "\n".join(rows) + "\n"
 
 

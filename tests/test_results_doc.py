@@ -102,3 +102,16 @@ def test_a_table_marker_can_name_one_sweep_and_a_cost_marker_one_folder(tmp_path
     assert "| SAC | 1000 |" in second and "2000" not in second
     assert "| sac Hopper-v5 | 3 (one process) | finished | 50 | 2 |" in cost
     assert "stale" not in doc.read_text()
+
+
+def test_train_csv_time_integrates_each_log_interval_at_its_rate(tmp_path):
+    """Rows at 11k, 12k and, after a resume from 50k that dropped the rows past it, 51k: each
+    covers its interval since the row before (the first one log_every) at its sps."""
+    run = tmp_path / "run"
+    run.mkdir()
+    run.joinpath("config.json").write_text(json.dumps({"log_every": 1000}))
+    run.joinpath("train.csv").write_text("step,critic_loss,sps\n11000,1.0,10\n12000,1.0,20\n"
+                                         "50000,1.0,19\n51000,1.0,4\n")
+    seconds = refresh.logged_training_seconds(run)
+    assert seconds == 1000 / 10 + 1000 / 20 + 38000 / 19 + 1000 / 4
+    assert refresh.logged_training_seconds(tmp_path / "none") is None
