@@ -137,6 +137,8 @@ class FusedUpdate:
     def _adam(optim, state, grads) -> None:
         for group, (tensors, exp_avgs, exp_avg_sqs, step) in zip(optim.groups, state,
                                                                   strict=True):
+            if not tensors:  # e.g. SAC's multipliers: none, at a learning rate of their own
+                continue
             step.add_(1.0)
             adam_(tensors, [grads[n] for n in group["names"]], exp_avgs, exp_avg_sqs,
                   step[0], group["lr"], optim.betas, optim.eps)

@@ -43,11 +43,13 @@ def many_graphs():
 
 def agents(algo: str, k: int):
     seeds = list(range(k))
-    overrides = {"hidden_size": HIDDEN, "latent_dim": 4}
+    # dual_lr apart from actor_lr: the multipliers are an Adam group of their own (for sac,
+    # an empty one)
+    overrides = {"hidden_size": HIDDEN, "latent_dim": 4, "dual_lr": 1e-2}
     if k > 1:
         overrides["seeds"] = seeds
     if algo == "cprl":  # multipliers that move: start them where the duals matter
-        overrides.update(dual_init=1.0, dual_lr=1e-2)
+        overrides.update(dual_init=1.0)
     eager = get(algo)(make_config(algo, "Hopper-v5", 0, 1000, overrides), OBS, ACT, seeds, CPU)
     fused = get(algo)(make_config(algo, "Hopper-v5", 0, 1000,
                                   {**overrides, "fused_update": True}), OBS, ACT, seeds, CPU)
