@@ -7,6 +7,7 @@ repeat, in the same order each repeat (A B C A B C), and ratios are between medi
 
     python benchmarks/throughput.py --steps 3000 10000 --repeats 3 --algos sac cprl
     python benchmarks/throughput.py --steps 2000 --algos sac --peers sb3 --repeats 5
+    python benchmarks/throughput.py --steps 3000 --algos sac cprl --paths eager fused
     python benchmarks/throughput.py --vectorized 5 --algos cprl   # K seeds in one process
 
 The peers have our sizes: 2x256 ReLU MLPs, batch 256, buffer 1M, learning starts after
@@ -155,14 +156,28 @@ WORKERS = {"ours": worker_ours, "sb3": worker_sb3, "sbx": worker_sbx}
 
 # ----------------------------------------------------------------------------- the parent
 
-def compiles(impl: str, algo: str, args) -> bool:
+def compiles(impl: str, algo: str, settings: dict, env: str) -> bool:
     """Whether this implementation compiles at its first update (and so has a cache)."""
     if impl != "ours":
         return impl == "sbx"
     from cprl import registry
 
-    cfg = registry.make_config(algo, args.env, 0, 10**6, dict(args.set), check_env=False)
-    return bool(getattr(cfg, "fused_update", False))
+    return registry.make_config(algo, env, 0, 10**6, dict(settings), check_env=False).fused_update
+
+
+def implementations(args) -> list[tuple[str, str, dict, str]]:
+    """(impl, algo, config keys for our runs, table name): each of ours on each --paths
+    value (its own config default when none is given), then the peers."""
+    ours = []
+    for algo in args.algos:
+        if not args.paths:
+            ours.append(("ours", algo, dict(args.set), algo))
+        for path in args.paths:
+            if algo == "lzsac" and path == "fused":
+                continue  # lzsac has no fused update
+            fused = "true" if path == "fused" else "false"
+            ours.append(("ours", algo, {**args.set, "fused_update": fused}, f"{algo} ({path})"))
+    return ours + [(p, "sac", {}, PEER_NAMES[p]) for p in args.peers]
 
 
 def cache_env(folder: Path) -> dict:
@@ -175,12 +190,12 @@ def cache_env(folder: Path) -> dict:
 
 
 def run_worker(impl: str, algo: str, args, steps: int, cache: Path, seeds: int = 1,
-               threads: int | None = None) -> dict:
+               threads: int | None = None, settings: dict | None = None) -> dict:
     threads = args.threads if threads is None else threads
     cmd = [sys.executable, __file__, "--worker", impl, "--algo", algo, "--env", args.env,
            "--steps", str(steps), "--warmup", str(args.warmup), "--threads", str(threads),
            "--batch", str(args.batch), "--device", args.device, "--seeds", str(seeds)]
-    for key, value in args.set.items():
+    for key, value in (args.set if settings is None else settings).items():
         cmd += ["--set", f"{key}={value}"]
     env = {**os.environ, **cache_env(cache)}
     if threads:
@@ -202,21 +217,19 @@ def median(values):
 
 def measure(args, steps: int, scratch: Path) -> dict:
     """Every implementation, `--repeats` times, alternating; cold and warm for compilers."""
-    impls = [("ours", a) for a in args.algos] + [(p, "sac") for p in args.peers]
+    impls = implementations(args)
     runs: dict[str, dict[str, list[dict]]] = {}
-    for impl, algo in impls:
-        name = algo if impl == "ours" else PEER_NAMES[impl]
+    for impl, algo, settings, name in impls:
         runs[name] = {"warm": [], "cold": []}
-        if compiles(impl, algo, args):  # fill the warm cache, untimed
-            run_worker(impl, algo, args, steps, scratch / f"warm-{name}")
+        if compiles(impl, algo, settings, args.env):  # fill the warm cache, untimed
+            run_worker(impl, algo, args, steps, scratch / f"warm-{name}", settings=settings)
     for rep in range(args.repeats):
-        for impl, algo in impls:
-            name = algo if impl == "ours" else PEER_NAMES[impl]
-            kinds = ("cold", "warm") if compiles(impl, algo, args) else ("warm",)
+        for impl, algo, settings, name in impls:
+            kinds = ("cold", "warm") if compiles(impl, algo, settings, args.env) else ("warm",)
             for kind in kinds:
                 cache = (scratch / f"warm-{name}" if kind == "warm"
-                         else Path(tempfile.mkdtemp(dir=scratch, prefix=f"cold-{name}-")))
-                row = run_worker(impl, algo, args, steps, cache)
+                         else Path(tempfile.mkdtemp(dir=scratch, prefix="cold-")))
+                row = run_worker(impl, algo, args, steps, cache, settings=settings)
                 runs[name][kind].append(row)
                 print(f"  {steps} steps, repeat {rep + 1}: {name:<12} {kind}: "
                       f"{row['process_s']:7.1f} s (first update {row['first_update_s']:.2f} s, "
@@ -321,7 +334,10 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a config key for our runs, e.g. --set fused_update=false")
+                   help="a config key for our runs, e.g. --set hidden_size=64")
+    p.add_argument("--paths", nargs="*", default=[], choices=["eager", "fused"],
+                   help="run each of ours on these update paths (fused_update false/true), "
+                   "side by side; none: each method's config default")
     p.add_argument("--vectorized", type=int, default=0, metavar="K")
     p.add_argument("--json", default="benchmarks/out/throughput.json")
     p.add_argument("--worker", choices=list(WORKERS), help=argparse.SUPPRESS)

@@ -75,3 +75,19 @@ def test_bad_arguments_are_named(argv, message, tmp_path):
     assert proc.returncode != 0
     assert message in proc.stderr
     assert not (tmp_path / "t.json").exists()
+
+
+def test_paths_put_each_method_on_each_update_path_side_by_side():
+    class Args:
+        algos, peers, set = ["sac", "lzsac"], ["sb3"], {"hidden_size": "64"}
+        paths = ["eager", "fused"]
+    impls = throughput.implementations(Args)
+    assert [name for *_, name in impls] == ["sac (eager)", "sac (fused)", "lzsac (eager)",
+                                            "sb3_sac"]  # lzsac has no fused update
+    assert impls[1][2] == {"hidden_size": "64", "fused_update": "true"}
+    assert throughput.compiles("ours", "sac", impls[1][2], "Hopper-v5")
+    assert not throughput.compiles("ours", "sac", impls[0][2], "Hopper-v5")
+    assert throughput.compiles("sbx", "sac", {}, "Hopper-v5")
+    Args.paths = []
+    assert [name for *_, name in throughput.implementations(Args)] == ["sac", "lzsac",
+                                                                        "sb3_sac"]
