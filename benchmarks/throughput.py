@@ -219,15 +219,19 @@ def measure(args, steps: int, scratch: Path) -> dict:
     """Every implementation, `--repeats` times, alternating; cold and warm for compilers."""
     impls = implementations(args)
     runs: dict[str, dict[str, list[dict]]] = {}
+
+    def warm_cache(name: str) -> Path:  # no spaces: Inductor's compiler command splits on them
+        return scratch / ("warm-" + "".join(c if c.isalnum() else "_" for c in name))
+
     for impl, algo, settings, name in impls:
         runs[name] = {"warm": [], "cold": []}
         if compiles(impl, algo, settings, args.env):  # fill the warm cache, untimed
-            run_worker(impl, algo, args, steps, scratch / f"warm-{name}", settings=settings)
+            run_worker(impl, algo, args, steps, warm_cache(name), settings=settings)
     for rep in range(args.repeats):
         for impl, algo, settings, name in impls:
             kinds = ("cold", "warm") if compiles(impl, algo, settings, args.env) else ("warm",)
             for kind in kinds:
-                cache = (scratch / f"warm-{name}" if kind == "warm"
+                cache = (warm_cache(name) if kind == "warm"
                          else Path(tempfile.mkdtemp(dir=scratch, prefix="cold-")))
                 row = run_worker(impl, algo, args, steps, cache, settings=settings)
                 runs[name][kind].append(row)
