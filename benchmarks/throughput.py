@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -314,16 +313,6 @@ def compare_vectorized(args, steps: int, scratch: Path) -> dict:
             "separate_aggregate_sps": sep, "ratio": vec / sep, "runs": rows}
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
@@ -366,6 +355,8 @@ def main() -> None:
             raise SystemExit(f"throughput: --steps {steps}: must exceed --warmup + 1 "
                              f"({args.warmup + 1})")
     import torch
+
+    from cprl.provenance import cpu_model
 
     meta = {"env": args.env, "warmup": args.warmup, "batch": args.batch,
             "threads": args.threads, "device": args.device,
