@@ -24,8 +24,9 @@ from __future__ import annotations
 import math
 
 import torch
-from torch.func import functional_call, grad
+from torch.func import functional_call, grad, vjp
 
+from cprl.agents.sac import Representation
 from cprl.buffer import Batch
 from cprl.rng import SeedStreams
 
@@ -100,8 +101,18 @@ class FusedUpdate:
         def call(phase, values, *args):
             return functional_call(agent, values, (phase, *args))
 
-        # Representation and a' ~ pi(.|z') at the current actor: constants of the critic loss.
-        rep, next_action, next_log_prob = call("sample_next", params, batch, GivenNoise(noise))
+        # Representation and a' ~ pi(.|z') at the current actor, computed once: constants of
+        # the critic loss, and, through their vjp, the actor loss's path into the actor,
+        # encoder, model and score (the eager update's one graph, written as two halves).
+        actor_params = {n: params[n] for g in self.actor_optim.groups for n in g["names"]}
+
+        def sample(actor_values):
+            rep, next_action, next_log_prob = call("sample_next", {**params, **actor_values},
+                                                   batch, GivenNoise(noise))
+            return (rep.next_policy_input, rep.terms, next_action, next_log_prob)
+        sampled, sample_vjp = vjp(sample, actor_params)
+        rep = Representation(sampled[0], sampled[1])
+        next_action, next_log_prob = sampled[2], sampled[3]
         temperature = params["log_temperature"].exp().unsqueeze(-1)  # epsilon, [K, 1]
 
         # Critic: gradient of Eq. C2-C3, then its Adam step.
@@ -114,15 +125,19 @@ class FusedUpdate:
         self._adam(self.critic_optim, critic_state, critic_grads)
 
         # Actor, encoder/model/score, temperature and multipliers: one gradient of the same
-        # scalar as the eager backward, at the updated critic (params holds its tensors).
-        def actor_objective(actor_params):
-            values = {**params, **actor_params}
-            rep_a, action_a, log_prob_a = call("sample_next", values, batch, GivenNoise(noise))
-            actor_loss, total = call("actor_loss", values, batch, rep_a, action_a, log_prob_a,
-                                     temperature, agent.actor_bonus(batch, action_a))
+        # scalar as the eager backward, at the updated critic (params holds its tensors):
+        # the direct part (temperature, multipliers) plus the part through the sample.
+        def actor_objective(actor_values, sampled):
+            rep_a = Representation(sampled[0], sampled[1])
+            action_a, log_prob_a = sampled[2], sampled[3]
+            actor_loss, total = call("actor_loss", {**params, **actor_values}, batch, rep_a,
+                                     action_a, log_prob_a, temperature,
+                                     agent.actor_bonus(batch, action_a))
             return total, actor_loss
-        actor_params = {n: params[n] for g in self.actor_optim.groups for n in g["names"]}
-        actor_grads, actor_loss = grad(actor_objective, has_aux=True)(actor_params)
+        (direct, through), actor_loss = grad(actor_objective, argnums=(0, 1),
+                                             has_aux=True)(actor_params, sampled)
+        (via_sample,) = sample_vjp(through)
+        actor_grads = {n: direct[n] + via_sample[n] for n in actor_params}
         self._adam(self.actor_optim, actor_state, actor_grads)
         lo, hi = math.log(cfg.dual_min), math.log(cfg.dual_max)
         for name in self.dual_names:
