@@ -81,12 +81,21 @@ class FusedUpdate:
         self.state = (side(self.critic_optim), side(self.actor_optim),
                       [p.detach() for p in agent._target_params])
         self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
+        self.compiled_once = False
 
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
         b = batch.action.shape[1]
         noise = [streams.normal(*shape) for shape in self.agent.update_noise_shapes(b)]
-        return self.compiled(*self.state, batch.obs_pair, batch.action, batch.reward,
-                             batch.terminated, noise)
+        args = (*self.state, batch.obs_pair, batch.action, batch.reward, batch.terminated,
+                noise)
+        if not self.compiled_once:  # compiles: every guard is built and checked
+            self.compiled_once = True
+            return self.compiled(*args)
+        # Later calls see the same tensors (the state shares the parameters' storage) and
+        # batches of the same shapes, so the guards of ~100 tensor arguments (about 0.5 ms
+        # per update) are skipped; only those that tell graphs apart still run.
+        with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+            return self.compiled(*args)
 
     def step(self, critic_state, actor_state, target, obs_pair, action, reward, terminated,
              noise):

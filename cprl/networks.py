@@ -110,12 +110,14 @@ class EnsembleMLP(nn.Module):
         return _EnsembleMLPFunction.apply(x, *params)
 
     def forward_reference(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
-        """The same network through autograd, layer by layer (the tests' reference)."""
+        """The same network through autograd, layer by layer (the tests' reference, and the
+        fused update's graph: bmm then + bias, which Inductor fuses into the ReLU instead of
+        copying the bias into the matmul's output first)."""
         for i, layer in enumerate(self.layers):
             w, b = layer.weight, layer.bias
             if frozen:
                 w, b = w.detach(), b.detach()
-            x = torch.baddbmm(b, x, w)
+            x = torch.bmm(x, w) + b
             if i < len(self.layers) - 1:
                 x = F.relu(x)
         return x
