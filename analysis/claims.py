@@ -96,13 +96,12 @@ def _comparison_rows(sweep, frame, env, baselines, claim, column, measure, highe
     others = {b: x for b, x in others.items() if x.size}
     if cprl.size == 0 or not others:
         return []
-    names = list(others)
-    draws = bootstrap_seed_means([cprl, *others.values()], reps, seed)
-    if claim == "return":  # one row per baseline
-        rows = []
-        for j, b in enumerate(names, start=1):
-            diff = cprl.mean() - others[b].mean()
-            lo, hi = _interval(draws[:, 0] - draws[:, j])
+    if claim == "return":  # one row per baseline, each bootstrapped from its two groups
+        rows = []  # alone, so a row does not move when another baseline joins the sweep
+        for b, x in others.items():
+            draws = bootstrap_seed_means([cprl, x], reps, seed)
+            diff = cprl.mean() - x.mean()
+            lo, hi = _interval(draws[:, 0] - draws[:, 1])
             verdict = _verdict(lo, hi, higher)
             rows.append([sweep, f"CPRL's return ≥ {display_name(b)}'s", env, measure,
                          cprl.mean(), others[b].mean(), diff, lo, hi, cprl.size,
@@ -110,7 +109,8 @@ def _comparison_rows(sweep, frame, env, baselines, claim, column, measure, highe
                          f"CPRL − {display_name(b)} = {_text(diff)} [{_text(lo)}, "
                          f"{_text(hi)}] ({cprl.size} vs {others[b].size} seeds)"])
         return rows
-    # the lowest among all: CPRL minus the best (lowest) baseline, per replicate
+    # the lowest among all: CPRL minus the best (lowest) baseline, per joint replicate
+    draws = bootstrap_seed_means([cprl, *others.values()], reps, seed)
     means = {b: x.mean() for b, x in others.items()}
     best = min(means, key=means.get)
     diff = cprl.mean() - means[best]

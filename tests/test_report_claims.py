@@ -310,3 +310,17 @@ def test_a_grid_without_the_default_point_gives_no_comparison_rows_and_says_so(t
     assert not (table["measure"] == "final return").any()
     assert any("no grid point at SPEC's defaults" in n and "cprl on Walker2d-v5" in n
                for n in notes)
+
+
+def test_a_return_row_does_not_move_when_another_baseline_joins(tmp_path):
+    """Each 'CPRL's return >= X's' row is bootstrapped from CPRL's and X's seeds alone, so its
+    interval is what anyone recomputes from those two groups, whichever baselines ran."""
+    def row(root, others):
+        _grid_sweep(root, points=[(-5.0, -1.4)], others=others)
+        table = _claims_of(root)
+        return table[table["claim"] == "CPRL's return ≥ Non-InfoNCE's"].iloc[0]
+
+    alone = row(tmp_path / "a", ("non_infonce",))
+    joined = row(tmp_path / "b", ("non_cp", "sac", "non_infonce"))
+    assert (joined.ci_low, joined.ci_high) == pytest.approx((alone.ci_low, alone.ci_high))
+    assert alone.verdict == joined.verdict

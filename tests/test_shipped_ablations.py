@@ -174,10 +174,31 @@ def test_bounds_are_checked_at_every_shipped_grid_point(report):
             assert (claims["claim"] == f"{bound} {at}").sum() == 1, (bound, at)
 
 
-@pytest.mark.xfail(strict=True, reason="the sweep runs over several sessions: not every trial "
-                   "of sweeps/repro_ablations.yaml and SB3 seed is shipped yet")
 def test_the_shipped_sweep_and_reference_are_complete():
     assert check.main([str(SHIPPED)]) == 0
     assert finished_trials() == sorted(TRIALS)
     for seed in SWEEP.seeds:
         assert (SHIPPED / f"{REFERENCE}_Walker2d-v5_s{seed}" / "eval.csv").exists()
+
+
+def last_three(run: str) -> float:
+    """The reference table's measure: a run's mean return over its last three evaluations."""
+    return float(pd.read_csv(SHIPPED / run / "eval.csv")["return_mean"].tail(3).mean())
+
+
+def test_our_sac_against_sb3_on_walker2d_matches_eval_csv(report):
+    ours = np.array([last_three(r) for r in TRIALS["sac_Walker2d-v5_s0+1+2"].run_names
+                     if (SHIPPED / r / "eval.csv").exists()])
+    theirs = np.array([last_three(f"{REFERENCE}_Walker2d-v5_s{s}") for s in SWEEP.seeds
+                       if (SHIPPED / f"{REFERENCE}_Walker2d-v5_s{s}" / "eval.csv").exists()])
+    rows = pd.read_csv(report / "tables" / "reference.csv")
+    rows = rows[(rows["task"] == "Walker2d-v5") & (rows["ours"] == "sac")]
+    if not ("sac_Walker2d-v5_s0+1+2" in finished_trials() and theirs.size):
+        assert rows.empty
+        return
+    (row,) = rows.itertuples()
+    assert (row.n_ours, row.n_reference) == (ours.size, theirs.size) == (3, 3)
+    assert row.ratio == pytest.approx(ours.mean() / theirs.mean())
+    assert (row.ratio_ci_low, row.ratio_ci_high) == pytest.approx(
+        interval(lambda a, b: a / b, [ours, theirs]))
+    assert row.verdict == ("meets the target" if row.ratio >= 0.8 else "below the target")
