@@ -4,8 +4,10 @@ For each method and update path (eager, fused): the median time of one update at
 sizes (obs 11, act 3, 2x256 MLPs, batch 256) from random batches, and a torch.profiler
 breakdown of the same updates by op. The matmul floor is the time of the update's matmuls
 alone: every bmm/baddbmm/mm/addmm call the eager update makes (recorded with its shapes by
-a dispatch hook), replayed back to back in a loop of their own. Its ratio to the update time
-is the figure issue 20 asks for (target <= 1.5x).
+a dispatch hook), replayed back to back in a loop of their own, the best of 50 loops. Its
+ratio to the update time is the figure issue 20 asks for (target <= 1.5x). The fused graph
+can come in below it: Inductor computes the smallest matmuls (the critic's 1-wide output,
+the 14-wide input layers) inside its own fused loops, which the replay runs as matmul calls.
 
     python benchmarks/profile_update.py --algos sac cprl --paths eager fused
     python benchmarks/profile_update.py --algos cprl --paths eager --top 25
@@ -93,7 +95,7 @@ def matmul_floor(agent, batch, streams, repeats: int) -> tuple[float, int, float
         for func, args, kwargs in rec.calls:
             func(*args, **kwargs)
         times.append(time.perf_counter() - t)
-    return statistics.median(times), len(rec.calls), flop / 1e9
+    return min(times), len(rec.calls), flop / 1e9  # a floor: the best of the repeats
 
 
 def op_table(agent, batches, streams, top: int) -> list[dict]:

@@ -155,13 +155,16 @@ WORKERS = {"ours": worker_ours, "sb3": worker_sb3, "sbx": worker_sbx}
 
 # ----------------------------------------------------------------------------- the parent
 
-def compiles(impl: str, algo: str, settings: dict, env: str) -> bool:
-    """Whether this implementation compiles at its first update (and so has a cache)."""
+def compiles(impl: str, algo: str, settings: dict, env: str, steps: int, warmup: int) -> bool:
+    """Whether this implementation compiles at its first update (and so has a cache): for
+    ours, the update path that the worker's config resolves to (fused_update may be auto)."""
     if impl != "ours":
         return impl == "sbx"
     from cprl import registry
 
-    return registry.make_config(algo, env, 0, 10**6, dict(settings), check_env=False).fused_update
+    settings = {"learning_starts": warmup, **settings}
+    return registry.make_config(algo, env, 0, steps, settings,
+                                check_env=False).uses_fused_update
 
 
 def implementations(args) -> list[tuple[str, str, dict, str]]:
@@ -224,11 +227,13 @@ def measure(args, steps: int, scratch: Path) -> dict:
 
     for impl, algo, settings, name in impls:
         runs[name] = {"warm": [], "cold": []}
-        if compiles(impl, algo, settings, args.env):  # fill the warm cache, untimed
+        if compiles(impl, algo, settings, args.env, steps, args.warmup):
+            # fill the warm cache, untimed
             run_worker(impl, algo, args, steps, warm_cache(name), settings=settings)
     for rep in range(args.repeats):
         for impl, algo, settings, name in impls:
-            kinds = ("cold", "warm") if compiles(impl, algo, settings, args.env) else ("warm",)
+            compiled = compiles(impl, algo, settings, args.env, steps, args.warmup)
+            kinds = ("cold", "warm") if compiled else ("warm",)
             for kind in kinds:
                 cache = (warm_cache(name) if kind == "warm"
                          else Path(tempfile.mkdtemp(dir=scratch, prefix="cold-")))

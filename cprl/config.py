@@ -140,8 +140,9 @@ class Config(BaseModel):
     threads: int = Field(0, ge=0)  # 0: OMP_NUM_THREADS, else shared cores (cores.py)
     tensorboard: bool = True  # RUN_DIR/tb/: the CSV rows as TensorBoard scalars (logger.py)
     # The whole update as one torch.compile graph (cprl/fused.py); false: the eager update,
-    # the reference. Not for lzsac (its bonus is numpy between the phases).
-    fused_update: bool = False
+    # the reference. Not for lzsac (its bonus is numpy between the phases). auto: fused
+    # where it was measured faster once its compile is paid (`Config.uses_fused_update`).
+    fused_update: bool | Literal["auto"] = "auto"
 
     # --- reading and checking ---
 
@@ -169,7 +170,7 @@ class Config(BaseModel):
             raise ConfigError("dual_init", "must satisfy 0 < dual_min <= dual_init <= dual_max")
         if self.lz_window_max < self.lz_window_min:
             raise ConfigError("lz_window_max", f"must be >= lz_window_min={self.lz_window_min}")
-        if self.fused_update and self.algo == "lzsac":
+        if self.fused_update is True and self.algo == "lzsac":
             raise ConfigError("fused_update", "lzsac has no fused update: its compression "
                               "bonus is computed in numpy between the two phases")
         return self
@@ -195,22 +196,43 @@ class Config(BaseModel):
         return json.dumps(self.to_dict(), indent=2, sort_keys=False)
 
     @property
+    def uses_fused_update(self) -> bool:
+        """`fused_update` resolved. auto: fused for the methods and run lengths where the
+        fused path was measured faster as a whole process, cold compile included (README,
+        Speed): sac and cprl on the CPU, with at least FUSED_AUTO_MIN_UPDATES updates."""
+        if self.fused_update != "auto":
+            return self.fused_update
+        updates = max(self.steps - self.learning_starts, 0) * self.updates_per_step
+        return (self.algo in FUSED_AUTO_ALGOS and self.device == "cpu"
+                and updates >= FUSED_AUTO_MIN_UPDATES)
+
+    @property
     def seed_list(self) -> list[int]:
         return list(self.seeds) if self.seeds else [self.seed]
 
 
 def _type_name(annotation: Any) -> str:
-    """'int', 'float', 'float | None', 'bool', 'str' (Literal too) or 'list[int]'."""
+    """'int', 'float', 'float | None', 'bool', 'bool | auto', 'str' (Literal too) or
+    'list[int]'."""
     origin = typing.get_origin(annotation)
     if origin is Literal:
         return "str"
     if origin in (types.UnionType, typing.Union):
         inner = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if bool in inner and any(typing.get_origin(a) is Literal for a in inner):
+            return "bool | auto"
         return f"{_type_name(inner[0])} | None"
     if origin is list:
         return "list[int]"
     return annotation.__name__
 
+
+# fused_update: auto. Hopper-v5, 10k steps, Xeon, 2 threads (README, Speed): the fused
+# compile costs 28 s (sac) and 34 s (cprl) on a cold cache and saves 1.9 and 3.9 ms per
+# update, so it pays after about 15k and 9k updates; 20k leaves a margin. Other methods:
+# not yet timed as whole processes.
+FUSED_AUTO_ALGOS = ("sac", "cprl")
+FUSED_AUTO_MIN_UPDATES = 20_000
 
 FIELD_TYPES: dict[str, str] = {name: _type_name(f.annotation)
                                for name, f in Config.model_fields.items()}
@@ -270,6 +292,15 @@ def _read_bool(value: Any, typed: bool) -> bool:
     raise ValueError(f"must be true or false, got {_shown(value)}")
 
 
+def _read_bool_or_auto(value: Any, typed: bool) -> bool | str:
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return "auto"
+    try:
+        return _read_bool(value, typed)
+    except ValueError:
+        raise ValueError(f"must be true, false or auto, got {_shown(value)}") from None
+
+
 def _read_str(value: Any, typed: bool) -> str:
     if isinstance(value, str):
         return value.strip()
@@ -301,6 +332,7 @@ _READERS = {
     "float": lambda value, typed: parse_float(value),
     "float | None": _read_float_or_none,
     "bool": _read_bool,
+    "bool | auto": _read_bool_or_auto,
     "str": _read_str,
     "list[int]": _read_int_list,
 }

@@ -26,7 +26,6 @@ import math
 import torch
 from torch.func import functional_call, grad, vjp
 
-from cprl.agents.sac import Representation
 from cprl.buffer import Batch
 from cprl.rng import SeedStreams
 
@@ -63,8 +62,9 @@ def adam_(params, grads, exp_avgs, exp_avg_sqs, step, lr, betas, eps) -> None:
 
 
 class FusedUpdate:
-    def __init__(self, agent):
-        self.agent = agent
+    def __init__(self, agent, representation_type):
+        # representation_type: sac.py's Representation, handed in (sac.py imports this file)
+        self.agent, self.Representation = agent, representation_type
         names = {id(p): n for n, p in agent.named_parameters()}
         self.critic_optim, self.actor_optim = agent.critic_optim, agent.actor_optim
         for group in self.critic_optim.groups + self.actor_optim.groups:
@@ -120,7 +120,7 @@ class FusedUpdate:
                                                    batch, GivenNoise(noise))
             return (rep.next_policy_input, rep.terms, next_action, next_log_prob)
         sampled, sample_vjp = vjp(sample, actor_params)
-        rep = Representation(sampled[0], sampled[1])
+        rep = self.Representation(sampled[0], sampled[1])
         next_action, next_log_prob = sampled[2], sampled[3]
         temperature = params["log_temperature"].exp().unsqueeze(-1)  # epsilon, [K, 1]
 
@@ -137,7 +137,7 @@ class FusedUpdate:
         # scalar as the eager backward, at the updated critic (params holds its tensors):
         # the direct part (temperature, multipliers) plus the part through the sample.
         def actor_objective(actor_values, sampled):
-            rep_a = Representation(sampled[0], sampled[1])
+            rep_a = self.Representation(sampled[0], sampled[1])
             action_a, log_prob_a = sampled[2], sampled[3]
             actor_loss, total = call("actor_loss", {**params, **actor_values}, batch, rep_a,
                                      action_a, log_prob_a, temperature,

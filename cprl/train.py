@@ -345,7 +345,7 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
             torch.set_num_threads(resolve_threads(0, core_share.live_runs())[0])
         # provenance.json: one entry per attempt (a start from step 0 begins the file anew).
         entry = provenance.attempt(torch.get_num_threads(), cfg.device, step,
-                                   update="fused" if cfg.fused_update else "eager")
+                                   update="fused" if cfg.uses_fused_update else "eager")
         for d in run_dirs:
             provenance.record(d, entry, fresh=step == 0)
         while step < cfg.steps:

@@ -68,7 +68,7 @@ OLD_CONFIG_JSON = """{
   "device": "cpu",
   "threads": 0,
   "tensorboard": true,
-  "fused_update": false
+  "fused_update": "auto"
 }
 """
 OLD_CALL = ("rpc", "Pendulum-v1", 3, 5000, {"I_n": "-2", "seeds": "3,4", "target_entropy": "none",
@@ -78,8 +78,8 @@ OLD_CALL = ("rpc", "Pendulum-v1", 3, 5000, {"I_n": "-2", "seeds": "3,4", "target
 def test_config_is_one_pydantic_model_with_every_key():
     assert issubclass(Config, BaseModel)
     assert KEYS == tuple(Config.model_fields) and KEYS[:4] == RUN_KEYS
-    assert set(FIELD_TYPES.values()) == {"int", "float", "float | None", "bool", "str",
-                                         "list[int]"}
+    assert set(FIELD_TYPES.values()) == {"int", "float", "float | None", "bool", "bool | auto",
+                                         "str", "list[int]"}
 
 
 def test_config_json_keeps_its_keys_and_values():
@@ -91,7 +91,7 @@ def test_config_json_keeps_its_keys_and_values():
 
 
 @pytest.mark.parametrize("key, default", [("lz_bonus", "saved"), ("tensorboard", True),
-                                          ("fused_update", False)])
+                                          ("fused_update", "auto")])
 def test_old_config_json_without_a_newer_key_loads_with_its_default(key, default):
     data = json.loads(OLD_CONFIG_JSON)
     del data[key]

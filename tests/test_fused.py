@@ -20,6 +20,7 @@ import torch
 
 from cprl.agents.sac import SAC
 from cprl.buffer import Batch
+from cprl.config import Config
 from cprl.errors import ConfigError
 from cprl.fused import GivenNoise, adam_
 from cprl.optim import LeanAdam
@@ -135,6 +136,34 @@ def test_checkpoints_of_either_path_resume_in_the_other():
 def test_lzsac_has_no_fused_update():
     with pytest.raises(ConfigError, match="^fused_update: lzsac has no fused update"):
         make_config("lzsac", "Hopper-v5", 0, 1000, {"fused_update": True})
+
+
+@pytest.mark.parametrize("algo, steps, device, fused", [
+    ("sac", 100_000, "cpu", True),
+    ("cprl", 30_000, "cpu", True),     # 20,000 updates after learning_starts (10k)
+    ("cprl", 29_999, "cpu", False),    # 19,999: below the compile's break-even margin
+    ("rpc", 100_000, "cpu", False),    # not timed as a whole process yet
+    ("lzsac", 100_000, "cpu", False),  # has no fused update
+    ("sac", 100_000, "cuda", False),   # not timed on a GPU
+])
+def test_auto_is_fused_only_where_it_was_measured_faster(algo, steps, device, fused):
+    # Config itself (make_config would refuse cuda on a machine without it)
+    cfg = Config.from_values({"algo": algo, "env": "Hopper-v5", "seed": 0, "steps": steps,
+                              "device": device})
+    assert cfg.fused_update == "auto" and cfg.uses_fused_update is fused
+    for explicit in (True, False):
+        if not (algo == "lzsac" and explicit):
+            cfg = make_config(algo, "Hopper-v5", 0, steps, {"fused_update": explicit},
+                              check_env=False)
+            assert cfg.uses_fused_update is explicit
+
+
+def test_fused_update_reads_true_false_or_auto_and_names_the_field_otherwise():
+    for text, value in (("auto", "auto"), ("true", True), ("off", False)):
+        assert make_config("sac", "Hopper-v5", 0, 1000, {"fused_update": text}).fused_update \
+            == value
+    with pytest.raises(ConfigError, match="^fused_update: must be true, false or auto"):
+        make_config("sac", "Hopper-v5", 0, 1000, {"fused_update": "maybe"})
 
 
 def test_given_noise_refuses_a_draw_it_was_not_given():

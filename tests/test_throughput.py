@@ -85,9 +85,12 @@ def test_paths_put_each_method_on_each_update_path_side_by_side():
     assert [name for *_, name in impls] == ["sac (eager)", "sac (fused)", "lzsac (eager)",
                                             "sb3_sac"]  # lzsac has no fused update
     assert impls[1][2] == {"hidden_size": "64", "fused_update": "true"}
-    assert throughput.compiles("ours", "sac", impls[1][2], "Hopper-v5")
-    assert not throughput.compiles("ours", "sac", impls[0][2], "Hopper-v5")
-    assert throughput.compiles("sbx", "sac", {}, "Hopper-v5")
+    assert throughput.compiles("ours", "sac", impls[1][2], "Hopper-v5", 3000, 1000)
+    assert not throughput.compiles("ours", "sac", impls[0][2], "Hopper-v5", 3000, 1000)
+    assert throughput.compiles("sbx", "sac", {}, "Hopper-v5", 3000, 1000)
+    # no --paths: the config's own default, auto, decides by the run's length
+    assert not throughput.compiles("ours", "sac", {}, "Hopper-v5", 10_000, 1000)
+    assert throughput.compiles("ours", "sac", {}, "Hopper-v5", 30_000, 1000)
     Args.paths = []
     assert [name for *_, name in throughput.implementations(Args)] == ["sac", "lzsac",
                                                                         "sb3_sac"]

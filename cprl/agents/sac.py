@@ -84,10 +84,10 @@ class SAC(nn.Module):
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
         self.fused = None
-        if cfg.fused_update:
+        if cfg.uses_fused_update:
             from cprl.fused import FusedUpdate
 
-            self.fused = FusedUpdate(self)
+            self.fused = FusedUpdate(self, Representation)
 
     # ----- hooks: SAC's own choices; methods override these -----
     policy_input_dim = property(lambda self: self.obs_dim)
