@@ -81,19 +81,20 @@ class FusedUpdate:
         self.state = (side(self.critic_optim), side(self.actor_optim),
                       [p.detach() for p in agent._target_params])
         self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
-        self.compiled_once = False
+        self.compiled_for = None  # the batch layout the guards were last checked on
 
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
         b = batch.action.shape[1]
         noise = [streams.normal(*shape) for shape in self.agent.update_noise_shapes(b)]
-        args = (*self.state, batch.obs_pair, batch.action, batch.reward, batch.terminated,
-                noise)
-        if not self.compiled_once:  # compiles: every guard is built and checked
-            self.compiled_once = True
+        inputs = (batch.obs_pair, batch.action, batch.reward, batch.terminated)
+        args = (*self.state, *inputs, noise)
+        layout = tuple((x.shape, x.stride()) for x in inputs)
+        if layout != self.compiled_for:  # (re)compiles: every guard is built and checked
+            self.compiled_for = layout
             return self.compiled(*args)
         # Later calls see the same tensors (the state shares the parameters' storage) and
-        # batches of the same shapes, so the guards of ~100 tensor arguments (about 0.5 ms
-        # per update) are skipped; only those that tell graphs apart still run.
+        # batches of the layout checked above, so the guards of ~100 tensor arguments
+        # (about 0.5 ms per update) are skipped; only those that tell graphs apart still run.
         with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
             return self.compiled(*args)
 

@@ -239,3 +239,20 @@ def test_a_run_started_eager_resumes_fused_and_provenance_says_so(tmp_path):
         assert [int(r["step"]) for r in csv.DictReader(f)] == [150, 200, 250, 300]
     attempts = json.loads((out / "provenance.json").read_text())["attempts"]
     assert [(a["start_step"], a["update"]) for a in attempts] == [(0, "eager"), (200, "fused")]
+
+
+def test_a_batch_of_another_size_is_checked_by_the_guards_not_run_on_a_stale_graph():
+    """After the first call the fused update skips Dynamo's guards, but only for batches of
+    the layout it was compiled on: a batch of another size recompiles and matches eager."""
+    eager, fused = agents("sac", 1)
+    fused.load_state_dict(eager.state_dict())
+    g = torch.Generator().manual_seed(5)
+    for b in (B, B, 2 * B):
+        batch = Batch.from_parts(torch.randn(1, b, OBS, generator=g),
+                                 torch.rand(1, b, ACT, generator=g) * 2 - 1,
+                                 torch.randn(1, b, generator=g), torch.zeros(1, b),
+                                 torch.randn(1, b, OBS, generator=g))
+        me = eager.update(batch, SeedStreams([b], CPU))
+        mf = fused.update(batch, SeedStreams([b], CPU))
+        assert_close(me["critic_loss"], mf["critic_loss"], f"critic loss at batch {b}")
+    assert_same_state(eager, fused)
