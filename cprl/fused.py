@@ -49,16 +49,23 @@ class GivenNoise:
         return x
 
 
-def adam_(params, grads, exp_avgs, exp_avg_sqs, step, lr, betas, eps) -> None:
-    """One Adam step in place (Kingma & Ba 2015, bias-corrected, no weight decay), as
-    `torch._fused_adam_` computes it. `step`: the group's step count, already incremented."""
+def adam_scalars(step: float, lr: float, betas: tuple[float, float]) -> tuple[float, float]:
+    """Adam's per-step scalars at step count `step` (already incremented), in float64 as
+    `torch._fused_adam_` computes them: (lr / (1 - beta1^step), sqrt(1 - beta2^step)).
+    Computed once per update outside the graph: inside it, Inductor would inline the two
+    `pow`s into every element's Adam step (about 1 ms of a CPRL update)."""
     beta1, beta2 = betas
-    bias1 = 1.0 - beta1 ** step
-    bias2_sqrt = (1.0 - beta2 ** step).sqrt()
+    return lr / (1.0 - beta1 ** step), math.sqrt(1.0 - beta2 ** step)
+
+
+def adam_(params, grads, exp_avgs, exp_avg_sqs, step_size, bias2_sqrt, betas, eps) -> None:
+    """One Adam step in place (Kingma & Ba 2015, bias-corrected, no weight decay), as
+    `torch._fused_adam_` computes it, from `adam_scalars`' step size and sqrt(bias2)."""
+    beta1, beta2 = betas
     for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs, strict=True):
         m.lerp_(g, 1.0 - beta1)
         v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
-        p.sub_(lr * m / (bias1 * (v.sqrt() / bias2_sqrt + eps)))
+        p.sub_(step_size * m / (v.sqrt() / bias2_sqrt + eps))
 
 
 class FusedUpdate:
@@ -87,7 +94,7 @@ class FusedUpdate:
         b = batch.action.shape[1]
         noise = [streams.normal(*shape) for shape in self.agent.update_noise_shapes(b)]
         inputs = (batch.obs_pair, batch.action, batch.reward, batch.terminated)
-        args = (*self.state, *inputs, noise)
+        args = (*self.state, *inputs, noise, self._adam_scalars())
         layout = tuple((x.shape, x.stride()) for x in inputs)
         if layout != self.compiled_for:  # (re)compiles: every guard is built and checked
             self.compiled_for = layout
@@ -98,8 +105,18 @@ class FusedUpdate:
         with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
             return self.compiled(*args)
 
+    def _adam_scalars(self) -> torch.Tensor:
+        """Every optimizer group's (step size, sqrt(bias2)) for this update, one tensor."""
+        values = []
+        for optim in (self.critic_optim, self.actor_optim):
+            for group in optim.groups:
+                if group["params"]:
+                    step = float(group["step_counts"][0]) + 1.0  # the graph increments it
+                    values += adam_scalars(step, group["lr"], optim.betas)
+        return torch.tensor(values, dtype=torch.float32)
+
     def step(self, critic_state, actor_state, target, obs_pair, action, reward, terminated,
-             noise):
+             noise, adam_scalars):
         agent, cfg = self.agent, self.agent.cfg
         batch = Batch(obs_pair, action, reward, terminated)
         params = {}
@@ -132,7 +149,8 @@ class FusedUpdate:
             return loss.sum(), loss
         critic_params = {n: params[n] for g in self.critic_optim.groups for n in g["names"]}
         critic_grads, critic_loss = grad(critic_objective, has_aux=True)(critic_params)
-        self._adam(self.critic_optim, critic_state, critic_grads)
+        scalars = iter(adam_scalars.unbind())
+        self._adam(self.critic_optim, critic_state, critic_grads, scalars)
 
         # Actor, encoder/model/score, temperature and multipliers: one gradient of the same
         # scalar as the eager backward, at the updated critic (params holds its tensors):
@@ -148,7 +166,7 @@ class FusedUpdate:
                                              has_aux=True)(actor_params, sampled)
         (via_sample,) = sample_vjp(through)
         actor_grads = {n: direct[n] + via_sample[n] for n in actor_params}
-        self._adam(self.actor_optim, actor_state, actor_grads)
+        self._adam(self.actor_optim, actor_state, actor_grads, scalars)
         lo, hi = math.log(cfg.dual_min), math.log(cfg.dual_max)
         for name in self.dual_names:
             params[name].clamp_(lo, hi)
@@ -159,11 +177,12 @@ class FusedUpdate:
         return call("update_metrics", params, critic_loss, actor_loss, temperature, rep)
 
     @staticmethod
-    def _adam(optim, state, grads) -> None:
+    def _adam(optim, state, grads, scalars) -> None:
         for group, (tensors, exp_avgs, exp_avg_sqs, step) in zip(optim.groups, state,
                                                                   strict=True):
             if not tensors:  # e.g. SAC's multipliers: none, at a learning rate of their own
                 continue
             step.add_(1.0)
+            step_size, bias2_sqrt = next(scalars), next(scalars)
             adam_(tensors, [grads[n] for n in group["names"]], exp_avgs, exp_avg_sqs,
-                  step[0], group["lr"], optim.betas, optim.eps)
+                  step_size, bias2_sqrt, optim.betas, optim.eps)

@@ -102,6 +102,12 @@ class EnsembleMLP(nn.Module):
         """frozen: the weights are constants of this loss (no weight gradients computed)."""
         if torch.compiler.is_compiling():  # the fused update: plain ops, for Inductor to fuse
             return self.forward_reference(x, frozen)
+        if not torch.is_grad_enabled():  # acting: no graph to record, ReLU in place
+            for i, layer in enumerate(self.layers):
+                x = torch.baddbmm(layer.bias, x, layer.weight)
+                if i < len(self.layers) - 1:
+                    x = x.relu_()
+            return x
         params = []
         for layer in self.layers:
             params += [layer.weight, layer.bias]
@@ -186,6 +192,11 @@ class SquashedGaussianPolicy(nn.Module):
         log_normal = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
         log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
         return action, (log_normal - log_det).sum(-1)
+
+    def sample_action(self, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The action of `sample` alone, for acting (its log-probability is not needed)."""
+        mean, log_std = self(x)
+        return torch.tanh(mean + log_std.exp() * noise)
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self(x)[0])

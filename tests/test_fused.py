@@ -22,7 +22,7 @@ from cprl.agents.sac import SAC
 from cprl.buffer import Batch
 from cprl.config import Config
 from cprl.errors import ConfigError
-from cprl.fused import GivenNoise, adam_
+from cprl.fused import GivenNoise, adam_, adam_scalars
 from cprl.optim import LeanAdam
 from cprl.registry import get, make_config
 from cprl.rng import SeedStreams
@@ -199,14 +199,14 @@ def test_written_out_adam_is_lean_adam():
     optim = LeanAdam([(params, 3e-3)])
     m = [torch.zeros_like(p) for p in copies]
     v = [torch.zeros_like(p) for p in copies]
-    step = torch.zeros(())
-    for _ in range(50):
+    for step in range(1, 51):
         grads = [torch.randn_like(p) for p in copies]
         for p, g in zip(params, grads, strict=True):
             p.grad = g.clone()
         optim.step()
-        step.add_(1.0)
-        adam_(copies, grads, m, v, step, 3e-3, optim.betas, optim.eps)
+        step_size, bias2_sqrt = adam_scalars(step, 3e-3, optim.betas)
+        adam_(copies, grads, m, v, torch.tensor(step_size), torch.tensor(bias2_sqrt),
+              optim.betas, optim.eps)
     for p, q in zip(params, copies, strict=True):
         torch.testing.assert_close(p.detach(), q, rtol=1e-6, atol=1e-7)
 

@@ -155,8 +155,7 @@ class SAC(nn.Module):
         latent_noise = (streams.normal(n, self.latent_noise_dim())
                         if self.latent_noise_dim() else None)
         x = self.policy_input(obs, latent_noise)
-        action, _ = self.policy.sample(x, streams.normal(n, self.act_dim))
-        return action
+        return self.policy.sample_action(x, streams.normal(n, self.act_dim))
 
     # ----- one gradient step: Algorithm C1 lines 5-9 -----
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
