@@ -21,7 +21,9 @@ a checkpoint of either path resumes in the other.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 
 import torch
 from torch.func import functional_call, grad, vjp
@@ -68,6 +70,47 @@ def adam_(params, grads, exp_avgs, exp_avg_sqs, step_size, bias2_sqrt, betas, ep
         p.sub_(step_size * m / (v.sqrt() / bias2_sqrt + eps))
 
 
+
+# Inductor checks that its C++ compiler can build and load each SIMD instruction set the CPU
+# reports by starting a child Python per set: about 2 s of every process's first compile,
+# warm cache or not. The verdict depends only on the compiler, the CPU and torch, so the
+# first process keeps it beside Inductor's cache (deleting the cache deletes it) and later
+# ones trust it while those match. Either way `vec_isa_ok` is then set, so that every
+# process compiles under the same Inductor config (the config is part of its cache key).
+def settle_vec_isa_probe() -> None:
+    import torch._inductor.config as inductor_config
+    from torch._inductor import cpp_builder, cpu_vec_isa
+    from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+    if inductor_config.cpp.vec_isa_ok is not None:  # decided (TORCHINDUCTOR_VEC_ISA_OK)
+        return
+    try:
+        compiler = cpp_builder.get_cpp_compiler()
+        key = {"torch": torch.__version__, "cpu_isa": sorted(cpu_vec_isa.x86_isa_checker()),
+               "compiler": compiler,
+               "compiler_version": cpp_builder.get_compiler_version_info(compiler)}
+        path = os.path.join(cache_dir(), "cprl_vec_isa_probe.json")
+        try:
+            with open(path) as f:
+                saved = json.load(f)
+        except (OSError, ValueError):
+            saved = {}
+        if saved.get("key") == key:
+            passed = saved["all_passed"]
+        else:
+            probed = [bool(isa) for isa in cpu_vec_isa.valid_vec_isa_list()]  # Inductor's probe
+            passed = bool(probed) and all(probed)
+            os.makedirs(cache_dir(), exist_ok=True)
+            tmp = f"{path}.{os.getpid()}.tmp"
+            with open(tmp, "w") as f:
+                json.dump({"key": key, "all_passed": passed}, f)
+            os.replace(tmp, path)
+    except (OSError, RuntimeError):
+        return  # Inductor probes for itself, as without this shortcut
+    if passed:
+        inductor_config.cpp.vec_isa_ok = True
+
+
 class FusedUpdate:
     def __init__(self, agent, representation_type):
         # representation_type: sac.py's Representation, handed in (sac.py imports this file)
@@ -89,6 +132,7 @@ class FusedUpdate:
                       [p.detach() for p in agent._target_params])
         self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
         self.compiled_for = None  # the batch layout the guards were last checked on
+        settle_vec_isa_probe()
 
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
         b = batch.action.shape[1]
