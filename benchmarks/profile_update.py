@@ -126,12 +126,12 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
 
-    from cprl.provenance import cpu_model
+    from cprl.provenance import code_version, cpu_model
     from cprl.rng import SeedStreams
 
-    out = {"cpu": cpu_model(), "threads": args.threads, "torch": torch.__version__,
-           "python": platform.python_version(), "batch": args.batch, "seeds": args.seeds,
-           "results": []}
+    out = {**code_version(), "cpu": cpu_model(), "threads": args.threads,
+           "torch": torch.__version__, "python": platform.python_version(),
+           "batch": args.batch, "seeds": args.seeds, "results": []}
     batches = random_batches(args.seeds, args.batch, args.warmup + args.updates)
     for algo in args.algos:
         floor = None

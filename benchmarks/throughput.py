@@ -361,9 +361,9 @@ def main() -> None:
                              f"({args.warmup + 1})")
     import torch
 
-    from cprl.provenance import cpu_model
+    from cprl.provenance import code_version, cpu_model
 
-    meta = {"env": args.env, "warmup": args.warmup, "batch": args.batch,
+    meta = {**code_version(), "env": args.env, "warmup": args.warmup, "batch": args.batch,
             "threads": args.threads, "device": args.device,
             "cores": len(os.sched_getaffinity(0)), "cpu": cpu_model(),
             "torch": torch.__version__, "set": args.set, "command": " ".join(sys.argv)}

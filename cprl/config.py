@@ -199,7 +199,8 @@ class Config(BaseModel):
     def uses_fused_update(self) -> bool:
         """`fused_update` resolved. auto: fused for the methods and run lengths where the
         fused path was measured faster as a whole process, cold compile included (README,
-        Speed): sac and cprl on the CPU, with at least FUSED_AUTO_MIN_UPDATES updates."""
+        Speed): every method with a fused path (all but lzsac) on the CPU, with at least
+        FUSED_AUTO_MIN_UPDATES updates."""
         if self.fused_update != "auto":
             return self.fused_update
         updates = max(self.steps - self.learning_starts, 0) * self.updates_per_step
@@ -227,11 +228,11 @@ def _type_name(annotation: Any) -> str:
     return annotation.__name__
 
 
-# fused_update: auto. Hopper-v5, 10k steps, Xeon, 2 threads (README, Speed): the fused
-# compile costs 28 s (sac) and 34 s (cprl) on a cold cache and saves 1.9 and 3.9 ms per
-# update, so it pays after about 15k and 9k updates; 20k leaves a margin. Other methods:
-# not yet timed as whole processes.
-FUSED_AUTO_ALGOS = ("sac", "cprl")
+# fused_update: auto. Hopper-v5, 10k steps, Xeon, 2 threads (README, Speed; commit be2db48):
+# a cold compile costs 27-72 s of whole-process time (vib to rpc) and the fused path saves
+# 2.7-7.1 ms per update, so each method pays after 8.6k-15.5k updates; 20k leaves a margin.
+# Below it, and for lzsac (no fused path) and GPUs (not timed), the eager update runs.
+FUSED_AUTO_ALGOS = ("sac", "cprl", "rpc", "vib", "non_infonce", "non_cp")
 FUSED_AUTO_MIN_UPDATES = 20_000
 
 FIELD_TYPES: dict[str, str] = {name: _type_name(f.annotation)

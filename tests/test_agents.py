@@ -292,6 +292,28 @@ def test_mlp_backward_matches_autograd(input_grad, members):
     torch.testing.assert_close(net(x), net.forward_reference(x))
 
 
+def test_no_grad_mlp_path_equals_the_autograd_path():
+    """Acting and the critic target run the MLP under no_grad, without the autograd node."""
+    net = _mlp_pair(members=2)
+    x = torch.randn(2, 9, 7, dtype=torch.float64)
+    with torch.no_grad():
+        acting = net(x)
+    assert not acting.requires_grad
+    torch.testing.assert_close(acting, net.forward_reference(x), rtol=0, atol=0)
+
+
+def test_acting_draws_the_action_that_sample_draws():
+    g = torch.Generator().manual_seed(3)
+    pi = SquashedGaussianPolicy(2, OBS, ACT, 32, -5.0, 2.0)
+    for member in range(2):
+        pi.reset_member(member, g)
+    x, noise = torch.randn(2, 16, OBS, generator=g), torch.randn(2, 16, ACT, generator=g)
+    with torch.no_grad():
+        action, _ = pi.sample(x, noise)
+        acting = pi.sample_action(x, noise)
+    assert torch.equal(acting, action)
+
+
 def test_mlp_gradcheck():
     net = _mlp_pair(members=2)
     x = torch.randn(2, 5, 7, dtype=torch.float64, requires_grad=True)

@@ -15,6 +15,8 @@ so an xdist worker compiles each (method, K) once.
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
@@ -142,7 +144,10 @@ def test_lzsac_has_no_fused_update():
     ("sac", 100_000, "cpu", True),
     ("cprl", 30_000, "cpu", True),     # 20,000 updates after learning_starts (10k)
     ("cprl", 29_999, "cpu", False),    # 19,999: below the compile's break-even margin
-    ("rpc", 100_000, "cpu", False),    # not timed as a whole process yet
+    ("rpc", 100_000, "cpu", True),
+    ("vib", 30_000, "cpu", True),
+    ("non_infonce", 30_000, "cpu", True),
+    ("non_cp", 29_999, "cpu", False),
     ("lzsac", 100_000, "cpu", False),  # has no fused update
     ("sac", 100_000, "cuda", False),   # not timed on a GPU
 ])
@@ -209,6 +214,60 @@ def test_written_out_adam_is_lean_adam():
               optim.betas, optim.eps)
     for p, q in zip(params, copies, strict=True):
         torch.testing.assert_close(p.detach(), q, rtol=1e-6, atol=1e-7)
+
+
+class _Probed:
+    """Stands in for one of Inductor's VecISA objects: bool() is its probe's verdict."""
+
+    def __init__(self, ok: bool, calls: list):
+        self.ok, self.calls = ok, calls
+
+    def __bool__(self):
+        self.calls.append(self)
+        return self.ok
+
+
+@pytest.mark.parametrize("verdicts", [(True, True), (True, False)])
+def test_the_simd_probe_runs_once_and_later_processes_trust_only_a_pass(tmp_path,
+                                                                       monkeypatch, verdicts):
+    import torch._inductor.config as inductor_config
+    from torch._inductor import cpu_vec_isa
+
+    from cprl.fused import settle_vec_isa_probe
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    calls: list = []
+    monkeypatch.setattr(cpu_vec_isa, "valid_vec_isa_list",
+                        lambda: [_Probed(ok, calls) for ok in verdicts])
+    passed = True if all(verdicts) else None
+    with inductor_config.patch({"cpp.vec_isa_ok": None}):  # restored afterwards
+        settle_vec_isa_probe()  # the first process probes and keeps the verdict
+        assert len(calls) == 2
+        assert inductor_config.cpp.vec_isa_ok is passed
+
+        inductor_config.cpp.vec_isa_ok = None  # a later process
+        settle_vec_isa_probe()
+        assert len(calls) == 2  # no second probe
+        assert inductor_config.cpp.vec_isa_ok is passed
+
+        saved = json.loads((tmp_path / "cprl_vec_isa_probe.json").read_text())
+        saved["key"]["compiler_version"] = "another compiler"
+        (tmp_path / "cprl_vec_isa_probe.json").write_text(json.dumps(saved))
+        inductor_config.cpp.vec_isa_ok = None
+        settle_vec_isa_probe()  # the compiler changed: probe again
+        assert len(calls) == 4
+
+
+def test_a_decided_vec_isa_ok_is_left_alone(tmp_path, monkeypatch):
+    import torch._inductor.config as inductor_config
+
+    from cprl.fused import settle_vec_isa_probe
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    with inductor_config.patch({"cpp.vec_isa_ok": False}):
+        settle_vec_isa_probe()
+        assert inductor_config.cpp.vec_isa_ok is False
+    assert not (tmp_path / "cprl_vec_isa_probe.json").exists()
 
 
 @pytest.mark.xdist_group("fused")
