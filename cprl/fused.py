@@ -54,8 +54,8 @@ class GivenNoise:
 def adam_scalars(step: float, lr: float, betas: tuple[float, float]) -> tuple[float, float]:
     """Adam's per-step scalars at step count `step` (already incremented), in float64 as
     `torch._fused_adam_` computes them: (lr / (1 - beta1^step), sqrt(1 - beta2^step)).
-    Computed once per update outside the graph: inside it, Inductor would inline the two
-    `pow`s into every element's Adam step (about 1 ms of a CPRL update)."""
+    Computed once per update outside the graph: inside it, Inductor inlines the two `pow`s
+    into the Adam step of every 16-float chunk of every parameter."""
     beta1, beta2 = betas
     return lr / (1.0 - beta1 ** step), math.sqrt(1.0 - beta2 ** step)
 
@@ -68,7 +68,6 @@ def adam_(params, grads, exp_avgs, exp_avg_sqs, step_size, bias2_sqrt, betas, ep
         m.lerp_(g, 1.0 - beta1)
         v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
         p.sub_(step_size * m / (v.sqrt() / bias2_sqrt + eps))
-
 
 
 # Inductor checks that its C++ compiler can build and load each SIMD instruction set the CPU
