@@ -15,4 +15,5 @@ def tests(session: nox.Session) -> None:
 @nox.session
 def lint(session: nox.Session) -> None:
     session.install("ruff")
-    session.run("ruff", "check", "cprl", "analysis", "tests", "benchmarks", "noxfile.py")
+    session.run("ruff", "check", "cprl", "analysis", "tests", "benchmarks", "examples",
+                "noxfile.py")

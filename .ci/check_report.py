@@ -27,6 +27,22 @@ def main(report: Path) -> int:
             problems.append(f"Table D2 has no cell for {algo}")
         elif any(r["n"] != "2" for r in cells):
             problems.append(f"Table D2 cell of {algo} does not have both seeds")
+    # the across-sweep Table D2 (issue 27): the micro-sweep is its only sweep here, so every
+    # Table D2 method is a cell of it with both seeds; the ablations stay out
+    across = report / "tables" / "table_d2_return_all_sweeps.csv"
+    if not across.exists():
+        problems.append("missing tables/table_d2_return_all_sweeps.csv")
+    else:
+        with open(across, newline="") as f:
+            cells = [r for r in csv.DictReader(f) if r["n"] not in ("", "0")]
+        for algo in ("cprl", "lzsac", "rpc", "vib", "sac"):
+            if not any(r["algo"] == algo and r["n"] == "2" for r in cells):
+                problems.append(f"the across-sweep Table D2 has no 2-seed cell for {algo}")
+        if any(r["algo"] in ("non_infonce", "non_cp") for r in cells):
+            problems.append("the across-sweep Table D2 holds an ablation")
+    for name in ("aggregate.md", "aggregate.csv", "sources_all_sweeps.csv"):
+        if not (report / "tables" / name).exists():
+            problems.append(f"missing tables/{name}")
     # what made the runs (provenance.json): every trial of the micro-sweep wrote one
     for kind in ("md", "csv"):
         if not (report / "tables" / f"provenance.{kind}").exists():

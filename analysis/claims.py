@@ -128,7 +128,7 @@ def _bound_rows(sweep, results: Results, env, final_window, reps, seed):
     """The bounds' final-window means against their constraints, CPRL runs of one task, one
     pair of rows per grid point."""
     rows = []
-    runs = [r for r in results.runs if r.sweep == sweep and r.algo == "cprl" and r.env == env
+    runs = [r for r in results.runs if r.sweep == sweep and r.algo == "cprl" and r.task == env
             and r.train is not None and r.status == "complete"]
     values = {r.grid: r.grid_values for r in runs}
     for grid in sorted(values, key=lambda g: (not is_default(values[g]), g)):  # default first
@@ -326,7 +326,7 @@ TARGET_RATIO = 0.8
 def last_evals_mean(results: Results, sweep: str, algo: str, env: str) -> np.ndarray:
     """Per complete run: the mean return of its last LAST_EVALS evaluations."""
     out = [r.evals["return_mean"].tail(LAST_EVALS).mean() for r in results.runs
-           if r.sweep == sweep and r.algo == algo and r.env == env and r.status == "complete"]
+           if r.sweep == sweep and r.algo == algo and r.task == env and r.status == "complete"]
     return np.asarray([x for x in out if math.isfinite(x)])
 
 

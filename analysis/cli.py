@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from analysis import across as across_mod
+from analysis import aggregate as aggregate_mod
 from analysis import claims as claims_mod
 from analysis import figures as figs
 from analysis import provenance as prov
@@ -23,6 +25,7 @@ from analysis import tables as tabs
 from analysis import video
 from analysis.html import build_html
 from analysis.load import load_results
+from analysis.periodicity import periodicity_of_runs
 from cprl.errors import cli_main
 
 PROG = "cprl-report"
@@ -77,9 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap-seed", type=int, default=0,
                    help="seed of the bootstrap's random generator (default 0)")
     p.add_argument("--d4-actuators", type=_actuators, default=None,
-                   help="Fig. D4 actuator indices, e.g. 0,3,7 (default: the first three)")
-    p.add_argument("--d4-episode", type=int, default=0,
-                   help="Fig. D4 episode of the last evaluation (default 0)")
+                   help="Fig. D4 actuator indices, e.g. 0,3,7 (default: the three whose "
+                        "periodicity differs most between the methods drawn)")
+    p.add_argument("--d4-episode", type=int, default=None,
+                   help="Fig. D4 episode of the last evaluation (default: each run's "
+                        "median-return episode)")
     p.add_argument("--d4-steps", type=_positive(int), default=200,
                    help="Fig. D4 control steps shown (default 200)")
     p.add_argument("--no-video", action="store_true",
@@ -98,6 +103,9 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
                            bootstrap_seed=args.bootstrap_seed)
     notes: list[str] = []
     finals = tabs.run_finals(results, options)
+    # How periodic each run's stored actions are (Fig. D4's actuators, the periodicity claims)
+    periodicity = periodicity_of_runs(results)
+    finals["periodicity"] = [periodicity[i].score for i in finals["run_id"]]
     left_out = finals[~finals["used"]]
     if len(left_out):
         notes.append(f"{len(left_out)} run(s) in progress are in the learning curves but "
@@ -130,22 +138,73 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
               ("bzip2 table (actions)", lambda: tabs.bz2_table(finals, options, True)),
               ("bzip2 table per step", lambda: tabs.bz2_table(finals, options, per_step=True)),
               ("bzip2 table per step (actions)",
-               lambda: tabs.bz2_table(finals, options, True, per_step=True))]
+               lambda: tabs.bz2_table(finals, options, True, per_step=True)),
+              ("Does every method learn?", lambda: tabs.learn_table(finals, options)),
+              ("Periodicity table", lambda: tabs.periodicity_table(finals, options))]
     unreadable = [r.run_id for r in results.runs if r.provenance_problem]
     if unreadable:
         notes.append(f"{len(unreadable)} run(s) have an unreadable provenance.json and are "
                      "listed without provenance: " + ", ".join(unreadable))
-    for label, make in makers:
+    # One Table D2 across sweeps (analysis/across.py): the same tables, each cell from one
+    # sweep of one protocol.
+    across = guarded("across-sweep tables", lambda: across_mod.select(results, finals))
+    if across is not None and across.cells:
+        across_makers = [(f"{label} (all sweeps)", lambda m=make: across_mod.label_kind(
+            m(across.finals, across.tasks), across)) for label, make in (
+            ("Table D2", lambda f, t: tabs.return_table(f, options, t)),
+            ("Table D2 (IQM)", lambda f, t: tabs.iqm_table(f, options, t)),
+            ("Does every method learn?", lambda f, t: tabs.learn_table(f, options, t)),
+            ("CoT table", lambda f, t: tabs.cot_table(f, options, t)),
+            ("bzip2 table", lambda f, t: tabs.bz2_table(f, options, tasks=t)),
+            ("bzip2 table (actions)", lambda f, t: tabs.bz2_table(f, options, True, tasks=t)),
+            ("bzip2 table per step", lambda f, t: tabs.bz2_table(f, options, per_step=True,
+                                                                  tasks=t)),
+            ("bzip2 table per step (actions)",
+             lambda f, t: tabs.bz2_table(f, options, True, per_step=True, tasks=t)),
+            ("Periodicity table", lambda f, t: tabs.periodicity_table(f, options, t)))]
+        notes += [f"across sweeps: left out: {n}" for n in across.left_out]
+        notes += [f"across sweeps: not used: {n}" for n in across.not_used]
+    else:
+        across_makers = []
+        if across is not None:
+            notes.append("across sweeps: no cell at a method's default grid point; the "
+                         "across-sweep tables are not built")
+    for label, make in across_makers + makers:
         kind = guarded(label, make)
+        frame = across.finals if label.endswith("(all sweeps)") else finals
         if kind is not None:  # the note under each sweep's table when its runs differ
             guarded(f"{label} provenance note",
-                    lambda k=kind: prov.annotate_kind(k, results, finals))
+                    lambda k=kind, f=frame: prov.annotate_kind(k, results, f))
         if kind is not None and guarded(label, lambda k=kind: tabs.write_table(k, table_dir)):
             kinds.append(kind)
             notes += [n for n in kind.notes if n.startswith("sweep ")]
 
-    # The paper's claims and the reference comparison (analysis/claims.py).
+    # The paper's claims across tasks (analysis/aggregate.py), then per sweep and task.
     summaries = []
+    if across is not None and across.cells:
+        aggregate = guarded("aggregate table", lambda: aggregate_mod.aggregate_table(
+            across, args.bootstrap_reps, args.bootstrap_seed))
+        if aggregate is not None:
+            note = aggregate_mod.aggregate_note(across, args.bootstrap_reps,
+                                                args.bootstrap_seed)
+            written = guarded("aggregate table", lambda: aggregate_mod.write_aggregate(
+                aggregate, table_dir, note))
+            agg_note = guarded("aggregate provenance note", lambda: prov.compare_note(
+                [r for s in across.cells.values() for r in s.runs
+                 if r.run_id in set(across.finals.loc[across.finals["used"], "run_id"])]))
+            if written and agg_note:
+                guarded("aggregate provenance note",
+                        lambda: prov.append_note(table_dir / "aggregate.md", [agg_note]))
+                note = " ".join([note, agg_note])
+            summaries.append((
+                "Across tasks: normalized scores and the paper's claims", note,
+                ["section", "claim or measure", "method", "what this scale shows", "tasks",
+                 "missing", "verdict"],
+                [[r.section, r.claim or r.measure, aggregate_mod.display_name(r.method),
+                  r.shows, r.tasks or r.task, r.missing, r.verdict]
+                 for r in aggregate.itertuples()], "aggregate"))
+
+    # The paper's claims and the reference comparison (analysis/claims.py).
     claims = guarded("claims table", lambda: claims_mod.claims_table(
         results, finals, args.final_window, args.bootstrap_reps, args.bootstrap_seed))
     if claims is not None:
@@ -196,13 +255,32 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
             "provenance table", lambda: prov.write_provenance(provenance, results, table_dir)):
         provenance_html = guarded("provenance table",
                                   lambda: prov.to_html(provenance, results)) or ""
+        if across is not None and across.cells:  # where each across-sweep cell comes from
+            guarded("across-sweep sources", lambda: prov.append_section(
+                table_dir / "provenance.md", across.sources_markdown()))
+            guarded("across-sweep sources", lambda: across.sources_frame().to_csv(
+                table_dir / f"sources{across_mod.SUFFIX}.csv", index=False))
+            provenance_html += guarded("across-sweep sources",
+                                       lambda: across_html(across)) or ""
 
     fig_options = figs.FigureOptions(d4_actuators=args.d4_actuators,
                                      d4_episode=args.d4_episode, d4_steps=args.d4_steps)
-    figure_makers = [
+    figure_makers = []
+    if across is not None and across.cells and len(across.sweeps) == 1:
+        notes.append(f"across sweeps: every cell comes from sweep {across.sweeps[0]}, so its "
+                     "own figures stand for the across-sweep ones (not drawn twice)")
+    elif across is not None and across.cells:
+        figure_makers += [
+            ("Fig. D2 (all sweeps)", lambda: figs.fig_d2(results, fig_dir, across.evals,
+                                                         across.tasks)),
+            ("Fig. D3 (all sweeps)", lambda: figs.fig_d3(across.finals, fig_dir)),
+            ("Fig. D4 (all sweeps)", lambda: figs.fig_d4(
+                results, fig_dir, fig_options, across.finals, periodicity, figs.D4_ALGOS)),
+            ("Fig. D5 (all sweeps)", lambda: figs.fig_d5(across.finals, fig_dir))]
+    figure_makers += [
         ("Fig. D2", lambda: figs.fig_d2(results, fig_dir)),
         ("Fig. D3", lambda: figs.fig_d3(finals, fig_dir)),
-        ("Fig. D4", lambda: figs.fig_d4(results, fig_dir, fig_options)),
+        ("Fig. D4", lambda: figs.fig_d4(results, fig_dir, fig_options, finals, periodicity)),
         ("Fig. D5", lambda: figs.fig_d5(finals, fig_dir)),
         ("Fig. D6", lambda: figs.fig_d6(results, fig_dir)),
         ("Fig. D7", lambda: figs.fig_d7(results, finals, fig_dir)),
@@ -237,9 +315,11 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
         "final window": f"{args.final_window:g} steps (runs no longer than it: last 10%)",
         "in-progress runs in final tables": "yes" if args.include_incomplete else "no",
         "bootstrap": f"{args.bootstrap_reps} replicates, seed {args.bootstrap_seed}",
-        "Fig. D4": (f"episode {args.d4_episode}, first {args.d4_steps} steps, actuators "
+        "Fig. D4": ((f"episode {args.d4_episode}" if args.d4_episode is not None
+                     else "each run's median-return episode")
+                    + f", first {args.d4_steps} steps, actuators "
                     + (",".join(map(str, args.d4_actuators)) if args.d4_actuators
-                       else "first three")),
+                       else "the three whose periodicity differs most between the methods")),
     }
     settings["gait animations"] = ("off (--no-video)" if args.no_video else
                                    video.describe(video.GaitOptions()))
@@ -250,6 +330,23 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
     if gaits is not None:
         gaits.save_cache(work)
     return notes, len(made)
+
+
+def across_html(across) -> str:
+    """The across-sweep sources as a section of report.html (after the provenance table)."""
+    from html import escape
+    frame = across.sources_frame()
+    rows = "".join(
+        "<tr>" + "".join(f"<td>{escape(str(v))}</td>" for v in
+                         (r.task, r.method, r.source_sweep, r.source_grid, r.n_used, r.seeds))
+        + "</tr>" for r in frame.itertuples())
+    lines = "".join(f'<li class="note">{escape(n)}</li>' for n in across.not_used
+                    + across.left_out)
+    return ('<h3 id="across-sources">Across sweeps: the source of each cell</h3>'
+            f'<p class="note">{escape(across.protocol_note())}</p>'
+            '<table id="sources"><thead><tr><th>task</th><th>method</th><th>sweep</th>'
+            "<th>grid point</th><th>runs in tables</th><th>seeds</th></tr></thead>"
+            f"<tbody>{rows}</tbody></table>" + (f"<ul>{lines}</ul>" if lines else ""))
 
 
 def _replace(work: Path, out: Path) -> None:

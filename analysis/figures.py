@@ -21,14 +21,21 @@ import matplotlib as mpl  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 from analysis import stats  # noqa: E402
 from analysis.grid_points import at_defaults, config_defaults, default_points  # noqa: E402
-from analysis.load import LoadError, Results, Run, format_value, load_actions  # noqa: E402
+from analysis.load import LoadError, Results, Run, format_value, load_episodes  # noqa: E402
+from analysis.periodicity import (  # noqa: E402
+    D4_ACTUATORS,
+    RunPeriodicity,
+    d4_actuators,
+    method_profile,
+    periodicity_of_runs,
+)
 from analysis.style import (  # noqa: E402
     ABLATION_ALGOS,
+    ACROSS,
     LINESTYLES,
     MPL_RC,
     algo_sort_key,
@@ -69,8 +76,8 @@ class FigureSet:
 
 @dataclass
 class FigureOptions:
-    d4_actuators: tuple[int, ...] | None = None  # None: the first three
-    d4_episode: int = 0
+    d4_actuators: tuple[int, ...] | None = None  # None: the periodicity rule (periodicity.py)
+    d4_episode: int | None = None  # None: each run's median-return episode
     d4_steps: int = 200
 
 
@@ -82,6 +89,12 @@ def safe_name(text: str) -> str:
 
 def sweep_label(sweep: str) -> str:
     return sweep if sweep else "(no sweep)"
+
+
+def sweep_phrase(sweep: str) -> str:
+    """"sweep NAME" in titles and captions; the across-sweep view (analysis/across.py) reads
+    "all sweeps of one protocol"."""
+    return "all sweeps of one protocol" if sweep == ACROSS else f"sweep {sweep_label(sweep)}"
 
 
 def _save(fig: Figure, folder: Path, name: str, item: str, caption: str) -> FigureFile:
@@ -163,11 +176,16 @@ def _sci_steps(ax) -> None:
 
 # ----------------------------------------------------------------------------- D2 and D6
 
-def _curves_figure(evals: pd.DataFrame, rows, title: str):
-    tasks = sorted_tasks(evals["env"])
+def _curves_figure(evals: pd.DataFrame, rows, title: str, tasks: list[str] | None = None):
+    tasks = sorted_tasks(evals["env"]) if tasks is None else list(tasks)
     styles = _style_for(rows)
     fig, axes = _new_figure(len(tasks))
     for ax, env in zip(axes, tasks, strict=True):
+        if not (evals["env"] == env).any():
+            ax.text(0.5, 0.5, "no runs yet", transform=ax.transAxes, ha="center",
+                    va="center", color="#777777")
+            ax.set_xticks([])
+            ax.set_yticks([])
         for algo, grid in rows:
             part = evals[(evals["env"] == env) & (evals["algo"] == algo)
                          & (evals["grid"] == grid)]
@@ -183,17 +201,21 @@ def _curves_figure(evals: pd.DataFrame, rows, title: str):
     return fig
 
 
-def fig_d2(results: Results, folder: Path) -> FigureSet:
-    """Fig. D2: learning curves per task, mean ± SE over seeds (shaded), per sweep."""
+def fig_d2(results: Results, folder: Path, evals: pd.DataFrame | None = None,
+           tasks: list[str] | None = None) -> FigureSet:
+    """Fig. D2: learning curves per task, mean ± SE over seeds (shaded), per sweep.
+    `evals`: the rows to draw (default every run's; the across-sweep view passes its own),
+    `tasks`: the panels (default each sweep's tasks; a task without runs reads "no runs
+    yet")."""
     out = FigureSet()
-    evals = results.evals
+    evals = results.evals if evals is None else evals
     for sweep in sorted_sweeps(evals["sweep"]):
         part = evals[evals["sweep"] == sweep]
         fig = _curves_figure(part, method_rows(part),
-                             f"Learning curves, sweep {sweep_label(sweep)}")
+                             f"Learning curves, {sweep_phrase(sweep)}", tasks)
         out.figures.append(_save(
             fig, folder, f"fig_d2_learning_curves_{safe_name(sweep)}", "Fig. D2",
-            f"Learning curves (sweep {sweep_label(sweep)}): mean over seeds of the "
+            f"Learning curves ({sweep_phrase(sweep)}): mean over seeds of the "
             "evaluation return, shaded ± SE."))
     return out
 
@@ -211,10 +233,10 @@ def fig_d6(results: Results, folder: Path) -> FigureSet:
             continue
         found = True
         rows = method_rows(part)
-        fig = _curves_figure(part, rows, f"Ablations, sweep {sweep_label(sweep)}")
+        fig = _curves_figure(part, rows, f"Ablations, {sweep_phrase(sweep)}")
         out.figures.append(_save(
             fig, folder, f"fig_d6_ablation_{safe_name(sweep)}", "Fig. D6",
-            f"CPRL and its ablations (sweep {sweep_label(sweep)}): mean ± SE over seeds."))
+            f"CPRL and its ablations ({sweep_phrase(sweep)}): mean ± SE over seeds."))
     if not found:
         out.notes.append("Fig. D6: no sweep holds non_infonce or non_cp runs")
     return out
@@ -244,7 +266,7 @@ def fig_d3(finals: pd.DataFrame, folder: Path) -> FigureSet:
         tasks = [t for t in sorted_tasks(part["env"])
                  if np.isfinite(part.loc[part["env"] == t, "cot"].to_numpy(float)).any()]
         if not tasks:
-            out.notes.append(f"Fig. D3, sweep {sweep_label(sweep)}: no CoT values "
+            out.notes.append(f"Fig. D3, {sweep_phrase(sweep)}: no CoT values "
                              "(non-MuJoCo tasks, or CoT undefined)")
             continue
         rows = method_rows(part)
@@ -262,10 +284,10 @@ def fig_d3(finals: pd.DataFrame, folder: Path) -> FigureSet:
                   [HATCHES[styles[r]["rank"] % len(HATCHES)] or "" for r in rows])
             ax.set_title(env)
             ax.set_ylabel("CoT (J/m), lower is better")
-        fig.suptitle(f"Cost of transport, sweep {sweep_label(sweep)}")
+        fig.suptitle(f"Cost of transport, {sweep_phrase(sweep)}")
         out.figures.append(_save(
             fig, folder, f"fig_d3_cot_{safe_name(sweep)}", "Fig. D3",
-            f"Cost of transport per task (sweep {sweep_label(sweep)}): mean ± SE over seeds "
+            f"Cost of transport per task ({sweep_phrase(sweep)}): mean ± SE over seeds "
             "of each run's final-window CoT."))
     return out
 
@@ -289,7 +311,7 @@ def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
             if tasks:
                 panels.append((column, title, tasks))
         if not panels:
-            out.notes.append(f"Fig. D5, sweep {sweep_label(sweep)}: no bzip2 values "
+            out.notes.append(f"Fig. D5, {sweep_phrase(sweep)}: no bzip2 values "
                              "(non-MuJoCo tasks)")
             continue
         n_groups = max(len(p[2]) for p in panels) + 1
@@ -326,11 +348,11 @@ def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
             ax.set_ylabel("bzip2 size / largest method")
             ax.set_title(title)
             ax.grid(axis="x", visible=False)
-        fig.suptitle(f"Normalized bzip2 size, sweep {sweep_label(sweep)}")
+        fig.suptitle(f"Normalized bzip2 size, {sweep_phrase(sweep)}")
         _figure_legend(fig, axes)
         out.figures.append(_save(
             fig, folder, f"fig_d5_bz2_{safe_name(sweep)}", "Fig. D5",
-            f"bzip2 size of evaluation trajectories (sweep {sweep_label(sweep)}), normalized "
+            f"bzip2 size of evaluation trajectories ({sweep_phrase(sweep)}), normalized "
             "per task by the largest method mean; 'All tasks' averages the normalized sizes "
             "over the tasks every method has. Top: total size per episode (the paper's "
             "measure); bottom: size per step, the measure for tasks that terminate."))
@@ -339,15 +361,80 @@ def fig_d5(finals: pd.DataFrame, folder: Path) -> FigureSet:
 
 # ----------------------------------------------------------------------------- D4
 
-def fig_d4(results: Results, folder: Path, options: FigureOptions) -> FigureSet:
-    """Fig. D4: action sequences of chosen actuators from one saved evaluation episode
-    (trajectories.npz), one panel per method, per (sweep, task). The run shown per method
-    is its lowest seed that has a readable file (complete runs first)."""
+D4_ALGOS = ("cprl", "rpc", "sac")  # the paper's Fig. D4 (the across-sweep view draws these)
+
+
+def _lower_median_first(items: list, key) -> list:
+    """`items` sorted by `key`, reordered from the lower median outwards."""
+    ordered = sorted(items, key=key)
+    mid = (len(ordered) - 1) // 2
+    return [ordered[i] for i in sorted(range(len(ordered)), key=lambda i: (abs(i - mid), i))]
+
+
+def _d4_panel(runs: list[Run], finals: pd.DataFrame, episode: int | None, notes: list[str]):
+    """(run, episode index, its actions, number of stored episodes) of one method: the
+    run with the lower-median final return among its runs in the final tables (all its
+    runs when none is), then outwards, until one reads; its lower-median-return episode
+    unless `episode` names one."""
+    final = {rid: (bool(u), float(v)) for rid, u, v in
+             zip(finals["run_id"], finals["used"], finals["final_return"], strict=True)}
+    used = [r for r in runs if final.get(r.run_id, (False, 0.0))[0]]
+    pool = used or runs
+
+    def score(r):
+        v = final.get(r.run_id, (False, math.nan))[1]
+        return (v if math.isfinite(v) else -math.inf, r.seed, r.run_id)
+
+    for r in _lower_median_first(pool, score):
+        try:
+            episodes = load_episodes(r.trajectories)
+        except LoadError as err:
+            notes.append(f"Fig. D4: {r.run_id}: {err}")
+            continue
+        if episode is None:
+            returns = [ret if math.isfinite(ret) else -math.inf for _, ret in episodes]
+            index = sorted(range(len(returns)), key=lambda i: (returns[i], i))[
+                (len(returns) - 1) // 2]
+        elif 0 <= episode < len(episodes):
+            index = episode
+        else:
+            notes.append(f"Fig. D4: {r.run_id}: no episode {episode} "
+                         f"({len(episodes)} stored)")
+            continue
+        return r, index, episodes[index][0], len(episodes), pool
+    return None
+
+
+def fig_d4(results: Results, folder: Path, options: FigureOptions,
+           finals: pd.DataFrame | None = None,
+           periodicity: dict[str, RunPeriodicity] | None = None,
+           algos: tuple[str, ...] | None = None) -> FigureSet:
+    """Fig. D4: action sequences of chosen actuators in one stored evaluation episode
+    (trajectories.npz, last evaluation), one panel per method, per (sweep, task).
+
+    - `finals`: the rows whose sweep/task/method cells are drawn (default: every run, by
+      `tables.run_finals`); the across-sweep view passes its own. `algos`: only these
+      methods (the across view: cprl, rpc, sac, as the paper).
+    - Run: per method, the lower-median final return among its runs in the final tables
+      (then outwards until one reads); episode: its lower-median return, or
+      `options.d4_episode`.
+    - Actuators: `options.d4_actuators`, else the rule of `periodicity.d4_actuators`: the
+      three whose periodicity differs most between the methods drawn."""
+    from analysis.tables import Options, run_finals
+
     out = FigureSet()
+    if finals is None:
+        finals = run_finals(results, Options())
+    if periodicity is None:
+        periodicity = periodicity_of_runs(results)
+    by_id = {r.run_id: r for r in results.runs}
     by_cell: dict[tuple[str, str], dict[tuple[str, str], list[Run]]] = {}
-    for r in results.runs:
-        if r.trajectories is not None:
-            by_cell.setdefault((r.sweep, r.env), {}).setdefault((r.algo, r.grid), []).append(r)
+    for rid, sweep, algo, env, grid in zip(finals["run_id"], finals["sweep"], finals["algo"],
+                                           finals["env"], finals["grid"], strict=True):
+        r = by_id.get(rid)
+        if r is None or r.trajectories is None or (algos is not None and algo not in algos):
+            continue
+        by_cell.setdefault((sweep, env), {}).setdefault((algo, grid), []).append(r)
     if not by_cell:
         out.notes.append("Fig. D4: no run has a trajectories.npz")
         return out
@@ -357,21 +444,25 @@ def fig_d4(results: Results, folder: Path, options: FigureOptions) -> FigureSet:
                                          "grid": [p[1] for p in methods]}))
         panels = []
         for algo, grid in rows:
-            candidates = sorted(methods[(algo, grid)],
-                                key=lambda r: (r.status != "complete", r.seed))
-            for r in candidates:
-                try:
-                    actions = load_actions(r.trajectories, options.d4_episode)
-                except LoadError as err:
-                    out.notes.append(f"Fig. D4: {r.run_id}: {err}")
-                    continue
-                panels.append((algo, grid, r, actions))
-                break
+            found = _d4_panel(methods[(algo, grid)], finals, options.d4_episode, out.notes)
+            if found is not None:
+                panels.append((algo, grid, *found))
         if not panels:
             continue
-        dim = max(p[3].shape[1] for p in panels)
-        chosen = (list(options.d4_actuators) if options.d4_actuators is not None
-                  else list(range(min(3, dim))))
+        dim = max(p[4].shape[1] for p in panels)
+        profiles = [method_profile([periodicity[r.run_id] for r in p[6]
+                                    if r.run_id in periodicity]) for p in panels]
+        profiles = [q for q in profiles if q is not None and q.size == dim]
+        if options.d4_actuators is not None:
+            chosen = list(options.d4_actuators)
+            how = "chosen with --d4-actuators"
+        elif profiles:
+            chosen = d4_actuators(profiles)
+            how = (f"the {len(chosen)} whose periodicity (share of spectral power in the "
+                   "strongest frequency) differs most between the methods shown")
+        else:
+            chosen = list(range(min(D4_ACTUATORS, dim)))
+            how = "the first ones: no method has a periodicity profile"
         bad = [a for a in chosen if not 0 <= a < dim]
         if bad:
             out.notes.append(f"Fig. D4, {env}: actuator index(es) {bad} out of range "
@@ -379,30 +470,41 @@ def fig_d4(results: Results, folder: Path, options: FigureOptions) -> FigureSet:
         chosen = [a for a in chosen if 0 <= a < dim]
         if not chosen:
             continue
-        fig, axes = _new_figure(len(panels), ncols=1, panel=(8.0, 2.0), sharex=True,
-                                sharey=True)
-        shades = ("-", "--", ":", "-.")
-        for ax, (algo, grid, r, actions) in zip(axes, panels, strict=True):
+        # one panel per method, its actuators stacked on one scale (an offset per actuator)
+        fig, axes = _new_figure(len(panels), ncols=1, panel=(8.0, 0.6 + 0.75 * len(chosen)))
+        shown = np.concatenate([p[4][: options.d4_steps, chosen].ravel() for p in panels])
+        low, high = float(np.nanmin(shown)), float(np.nanmax(shown))
+        span = (high - low if high > low else 1.0) * 1.15
+        offsets = [-k * span for k in range(len(chosen))]
+        for i, (ax, (algo, grid, r, episode, actions, n_episodes, _)) in enumerate(
+                zip(axes, panels, strict=True)):
+            score = periodicity.get(r.run_id)
+            where = (f", periodicity {score.score:.2f}" if score is not None
+                     and math.isfinite(score.score) else "")
+            source = f"sweep {r.sweep}, " if sweep == ACROSS else ""
             t = np.arange(min(len(actions), options.d4_steps))
-            for k, a in enumerate(chosen):
-                if a < actions.shape[1]:
-                    ax.plot(t, actions[: len(t), a], color=color(algo), lw=1.2,
-                            linestyle=shades[k % len(shades)], alpha=1.0 - 0.2 * (k % 3))
-            ax.set_title(f"{method_label(algo, grid)} (seed {r.seed}, "
-                         f"episode {options.d4_episode})", fontsize=10)
-            ax.set_ylabel("Action (env units)")
+            for a, off in zip(chosen, offsets, strict=True):
+                ax.plot(t, actions[: len(t), a] + off, color=color(algo), lw=1.0)
+            ax.set_yticks([off + (low + high) / 2 for off in offsets],
+                          [f"actuator {a}" for a in chosen])
+            ax.set_ylim(offsets[-1] + low - 0.1 * span, high + 0.1 * span)
+            ax.set_xlim(0, options.d4_steps)
+            ax.grid(axis="y", visible=False)
+            ax.set_title(f"{method_label(algo, grid)} ({source}seed {r.seed}, episode "
+                         f"{episode} of {n_episodes}{where})", fontsize=10)
+            ax.tick_params(labelbottom=i == len(panels) - 1)
         axes[-1].set_xlabel("Control step within the episode")
-        keys = [Line2D([], [], color="black", lw=1.2, linestyle=shades[k % len(shades)],
-                       label=f"actuator {a}") for k, a in enumerate(chosen)]
-        with mpl.rc_context(MPL_RC):
-            fig.legend(handles=keys, loc="outside lower center", ncols=len(keys),
-                       frameon=False)
-        fig.suptitle(f"Action sequences, {env}, sweep {sweep_label(sweep)}")
+        fig.suptitle(f"Action sequences, {env}, {sweep_phrase(sweep)}")
+        which = ("episode " + str(options.d4_episode) if options.d4_episode is not None
+                 else "the median-return episode")
         out.figures.append(_save(
             fig, folder, f"fig_d4_actions_{safe_name(sweep)}_{safe_name(env)}", "Fig. D4",
-            f"Actions of actuators {', '.join(map(str, chosen))} over the first "
-            f"{options.d4_steps} control steps of evaluation episode {options.d4_episode} "
-            f"from the last evaluation, {env} (sweep {sweep_label(sweep)})."))
+            f"Actions of actuators {', '.join(map(str, chosen))} ({how}) over the first "
+            f"{options.d4_steps} control steps of {which} of each method's median-return "
+            f"run, from its last evaluation; {env} ({sweep_phrase(sweep)}). The actuators "
+            f"are stacked, each on the same scale (actions {low:.2f} to {high:.2f}); the "
+            "panel titles give each run's periodicity score (mean over its stored episodes "
+            "and actuators)."))
     return out
 
 
@@ -589,7 +691,7 @@ def d7_slices(results: Results, sweep: str, algo: str, env: str) -> dict[str, li
     keys = results.grid_keys.get((sweep, algo, env), [])
     defaults = config_defaults()
     points = {r.grid: r.grid_values for r in results.runs
-              if (r.sweep, r.algo, r.env) == (sweep, algo, env)}
+              if (r.sweep, r.algo, r.task) == (sweep, algo, env)}
     out = {}
     for key in D7_KEYS:
         if key not in keys:
@@ -723,11 +825,11 @@ def fig_d8(results: Results, folder: Path) -> FigureSet:
             if column in ("alpha", "beta"):
                 ax.set_xlabel(STEP_LABEL)
             _sci_steps(ax)
-        fig.suptitle(f"Predictive-information bounds, {env}, sweep {sweep_label(sweep)}")
+        fig.suptitle(f"Predictive-information bounds, {env}, {sweep_phrase(sweep)}")
         _figure_legend(fig, axes)
         out.figures.append(_save(
             fig, folder, f"fig_d8_bounds_{safe_name(sweep)}_{safe_name(env)}", "Fig. D8",
             f"KL bound (−KL, dashed line I_n) and InfoNCE bound (dashed line I_m) during "
-            f"training, and the multipliers α and β; {env}, sweep {sweep_label(sweep)}; "
+            f"training, and the multipliers α and β; {env}, {sweep_phrase(sweep)}; "
             "mean ± SE over seeds."))
     return out

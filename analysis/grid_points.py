@@ -34,7 +34,7 @@ def default_points(results: Results) -> dict[tuple[str, str, str], str | None]:
     none of its points is at the defaults."""
     out: dict[tuple[str, str, str], str | None] = {}
     for r in results.runs:
-        key = (r.sweep, r.algo, r.env)
+        key = (r.sweep, r.algo, r.task)
         if not results.grid_keys.get(key):
             out[key] = ""
         elif is_default(r.grid_values):

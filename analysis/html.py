@@ -100,7 +100,9 @@ def _result_table(kind: TableKind, t: Table) -> str:
         classes.append(cls)
     attrs = (f' class="result" data-table="{escape(kind.kind)}"'
              f' data-sweep="{escape(t.sweep)}"')
-    html = [f"<h3>Sweep <code>{escape(t.sweep or '(none)')}</code></h3>",
+    heading = (escape(t.heading) if t.heading
+               else f"Sweep <code>{escape(t.sweep or '(none)')}</code>")
+    html = [f"<h3>{heading}</h3>",
             _table(["Method", *t.columns], rows, attrs, classes)]
     html += [f'<p class="note">{escape(n)}</p>' for n in t.notes]
     return "\n".join(html)

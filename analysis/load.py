@@ -15,6 +15,11 @@ Keys of a run:
   own name when the run sits directly in the root (so `cprl-report results/ablation_In`
   labels those trials `ablation_In` too); "" when the root itself is the run.
 - `algo`, `env`, `seed`: from config.json.
+- `task`: the env id, and the `env_kwargs` it was made with (config.json's dict of gym.make
+  keyword arguments; absent in older runs, read as {}) when there are any:
+  "Hopper-v5 [ctrl_cost_weight=0.01]". Runs of one env id with different env_kwargs are
+  different tasks: no table cell, curve or claim ever pools them. In the tidy tables the
+  `env` column holds the task.
 - `grid`: the values of the config keys that vary across the runs of the same
   (sweep, algo, env), seed and bookkeeping keys (`NOT_GRID_KEYS`) aside, as a label
   "I_m=-1.4,I_n=-5.0" (keys sorted). "" when nothing varies.
@@ -49,6 +54,7 @@ NOT_GRID_KEYS = frozenset({
     "seed", "seeds", "sweep", "device", "threads", "out", "out_dir", "output_dir", "run_dir",
     "logdir", "log_dir", "trial", "trial_id", "trial_name", "resume", "restart", "address",
     "checkpoint_every", "log_every", "wall_s", "tensorboard", "fused_update",
+    "env_kwargs",  # part of the task (Run.task), never a grid point
 })
 KEY_COLUMNS = ("sweep", "algo", "env", "grid", "seed")
 
@@ -85,6 +91,12 @@ class Run:
     # `provenance_problem` says why an existing file could not be used ("" otherwise).
     provenance: dict[str, Any] | None = None
     provenance_problem: str = ""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def task(self) -> str:
+        """The task: the env id, with its env_kwargs when there are any."""
+        return task_label(self.env, self.env_kwargs)
 
     @property
     def attempts(self) -> list[dict[str, Any]]:
@@ -113,13 +125,15 @@ class Results:
     def runs_table(self) -> pd.DataFrame:
         """One row per usable run: keys, status, length, files present, notes."""
         rows = [{
-            "run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.env,
+            "run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.task,
+            "env_id": r.env, "env_kwargs": env_kwargs_text(r.env_kwargs),
             "grid": r.grid, "seed": r.seed, "status": r.status, "steps": r.total_steps,
             "last_eval_step": r.last_step, "n_evals": len(r.evals),
             "n_train_rows": 0 if r.train is None else len(r.train),
             "has_trajectories": r.trajectories is not None, "notes": "; ".join(r.notes),
         } for r in self.runs]
-        columns = ["run_id", "sweep", "algo", "env", "grid", "seed", "status", "steps",
+        columns = ["run_id", "sweep", "algo", "env", "env_id", "env_kwargs", "grid", "seed",
+                   "status", "steps",
                    "last_eval_step", "n_evals", "n_train_rows", "has_trajectories", "notes"]
         return pd.DataFrame(rows, columns=columns)
 
@@ -142,7 +156,7 @@ def _tidy(runs: list[Run], attr: str, columns: tuple[str, ...]) -> pd.DataFrame:
             continue
         frame = frame.copy()
         for i, key in enumerate(("run_id", *KEY_COLUMNS, "status")):
-            frame.insert(i, key, getattr(r, key))
+            frame.insert(i, key, r.task if key == "env" else getattr(r, key))
         frames.append(frame)
     if not frames:
         return pd.DataFrame(columns=["run_id", *KEY_COLUMNS, "status", *columns])
@@ -263,6 +277,28 @@ def _sweep_name(root: Path, folder: Path, config: dict[str, Any]) -> str:
     return ""
 
 
+def env_kwargs_of(config: dict[str, Any]) -> dict[str, Any]:
+    """config.json's `env_kwargs` (gym.make keyword arguments): {} when absent or null (runs
+    from before the key existed); a value that is not an object is kept, as
+    {"env_kwargs": value}, so that it still tells its runs apart."""
+    value = config.get("env_kwargs")
+    if value is None:
+        return {}
+    if isinstance(value, dict):
+        return dict(value)
+    return {"env_kwargs": value}
+
+
+def env_kwargs_text(kwargs: dict[str, Any]) -> str:
+    """"k1=v1, k2=v2" (keys sorted, values as in grid labels); "" for none."""
+    return ", ".join(f"{k}={format_value(kwargs[k])}" for k in sorted(kwargs))
+
+
+def task_label(env: str, kwargs: dict[str, Any]) -> str:
+    """The env id, with its env_kwargs in brackets when there are any."""
+    return f"{env} [{env_kwargs_text(kwargs)}]" if kwargs else env
+
+
 def _read_config(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text(encoding="utf-8", errors="replace"))
@@ -360,6 +396,7 @@ def load_run(root: Path, folder: Path) -> Run:
         config=config, evals=evals.frame, train=train,
         trajectories=traj if traj.is_file() else None, status=status, total_steps=total,
         notes=status_notes + notes, provenance=provenance, provenance_problem=problem,
+        env_kwargs=env_kwargs_of(config),
     )
 
 
@@ -380,10 +417,10 @@ _MISSING = object()
 
 
 def assign_grid(runs: list[Run]) -> dict[tuple[str, str, str], list[str]]:
-    """Set each run's `grid` / `grid_values`; return the varying keys per (sweep, algo, env)."""
+    """Set each run's `grid` / `grid_values`; return the varying keys per (sweep, algo, task)."""
     groups: dict[tuple[str, str, str], list[Run]] = {}
     for r in runs:
-        groups.setdefault((r.sweep, r.algo, r.env), []).append(r)
+        groups.setdefault((r.sweep, r.algo, r.task), []).append(r)
     varying: dict[tuple[str, str, str], list[str]] = {}
     for key, members in groups.items():
         names = sorted({k for r in members for k in r.config} - NOT_GRID_KEYS
@@ -402,12 +439,12 @@ def assign_grid(runs: list[Run]) -> dict[tuple[str, str, str], list[str]]:
 
 
 def _dedupe(runs: list[Run]) -> tuple[list[Run], list[Skipped]]:
-    """Keep one run per (sweep, algo, env, grid, seed): the one with the most evaluations
+    """Keep one run per (sweep, algo, task, grid, seed): the one with the most evaluations
     (then the latest last step, then the first path); the others are skipped."""
     best: dict[tuple, Run] = {}
     skipped: list[Skipped] = []
     for r in sorted(runs, key=lambda r: r.run_id):
-        key = (r.sweep, r.algo, r.env, r.grid, r.seed)
+        key = (r.sweep, r.algo, r.task, r.grid, r.seed)
         if key not in best:
             best[key] = r
             continue
@@ -415,7 +452,7 @@ def _dedupe(runs: list[Run]) -> tuple[list[Run], list[Skipped]]:
         if (len(r.evals), r.last_step) > (len(old.evals), old.last_step):
             best[key], r = r, old
         skipped.append(Skipped(r.run_id, f"duplicate of {best[key].run_id} (same sweep, "
-                                         "algo, env, grid point and seed)"))
+                                         "algo, task, grid point and seed)"))
     kept = sorted(best.values(), key=lambda r: r.run_id)
     return kept, skipped
 
@@ -455,3 +492,31 @@ def load_actions(path: Path, episode: int = 0) -> np.ndarray:
     if actions.ndim != 2 or actions.shape[0] == 0:
         raise LoadError(f"{path.name}: {key} has shape {actions.shape}")
     return actions
+
+
+def load_episodes(path: Path) -> list[tuple[np.ndarray, float]]:
+    """Every stored episode of a trajectories.npz, without pickle: ((T, act_dim) actions,
+    return = the sum of `ep{i}_rewards`, NaN without them) for i = 0, 1, ... while
+    `ep{i}_actions` exists. LoadError for a damaged archive or one without episodes."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            out = []
+            while f"ep{len(out)}_actions" in files:
+                i = len(out)
+                actions = np.asarray(data[f"ep{i}_actions"], dtype=float)
+                rewards = (np.asarray(data[f"ep{i}_rewards"], dtype=float)
+                           if f"ep{i}_rewards" in files else None)
+                if actions.ndim == 1:
+                    actions = actions[:, None]
+                if actions.ndim != 2 or actions.shape[0] == 0:
+                    raise LoadError(f"{path.name}: ep{i}_actions has shape {actions.shape}")
+                out.append((actions, float(rewards.sum()) if rewards is not None
+                            else math.nan))
+    except LoadError:
+        raise
+    except Exception as err:  # a damaged archive is one bad run
+        raise LoadError(f"{path.name}: unreadable ({type(err).__name__})") from err
+    if not out:
+        raise LoadError(f"{path.name}: no ep0_actions")
+    return out

@@ -307,6 +307,12 @@ def append_note(md_path: Path, notes: dict[str, str] | list[str] | str) -> None:
     md_path.write_text(text, encoding="utf-8")
 
 
+def append_section(md_path: Path, text: str) -> None:
+    """Append a Markdown section (e.g. the across-sweep sources) to a written file."""
+    body = md_path.read_text(encoding="utf-8").rstrip("\n")
+    md_path.write_text(body + "\n\n" + text.rstrip("\n") + "\n", encoding="utf-8")
+
+
 # ----------------------------------------------------------------------------- which runs
 
 def _by_id(results: Results) -> dict[str, Run]:

@@ -167,3 +167,119 @@ def curve_mean_se(frame: pd.DataFrame, value: str, step: str = "step",
         mean, se, n = mean_se(group[value].to_numpy())
         rows.append((float(s), mean, se, n))
     return pd.DataFrame(rows, columns=["step", "mean", "se", "n"])
+
+
+# ----------------------------------------------------------------------------- across tasks
+# Agarwal et al., "Deep RL at the Edge of the Statistical Precipice" (NeurIPS 2021): scores
+# normalized per task, the IQM over all runs of all tasks, the probability of improvement, and
+# intervals from a bootstrap stratified by task. Used by analysis/aggregate.py.
+
+
+def normalize_by_reference(values: Sequence[float], reference: Sequence[float]) -> np.ndarray:
+    """A task's scores over the reference's mean there: x_i / mean(r), r = the reference's
+    (SB3 SAC's) final scores on that task (finite ones). NaN when the reference has no value
+    or its mean is not positive (a ratio to a non-positive level means nothing)."""
+    x = np.asarray(values, dtype=float)
+    r = np.asarray(reference, dtype=float)
+    r = r[np.isfinite(r)]
+    if r.size == 0 or not r.mean() > 0:
+        return np.full(x.shape, np.nan)
+    return x / r.mean()
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray,
+                               lower_is_better: bool = False) -> np.ndarray:
+    """P(X > Y) on one task: the Mann-Whitney statistic U / (n·m) over the two samples,
+
+        P = (1 / (n·m)) Σ_i Σ_j [ 1(x_i > y_j) + ½·1(x_i = y_j) ]
+
+    (ties count one half). With `lower_is_better` it is P(X < Y) (a cost: CoT, bzip2 size).
+    The last axis holds the samples, so x (…, n) and y (…, m) give one P per leading index
+    (a bootstrap's replicates at once)."""
+    x = np.asarray(x, dtype=float)[..., :, None]
+    y = np.asarray(y, dtype=float)[..., None, :]
+    wins = (x < y) if lower_is_better else (x > y)
+    return wins.mean(axis=(-2, -1)) + 0.5 * (x == y).mean(axis=(-2, -1))
+
+
+def bootstrap_probability_of_improvement(
+    pairs: Sequence[tuple[Sequence[float], Sequence[float]]],
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    lower_is_better: bool = False,
+) -> tuple[float, float, float]:
+    """The average probability of improvement over tasks, P = (1/K) Σ_k P_k(X > Y), and its
+    percentile interval under a bootstrap stratified by task.
+
+    `pairs` holds, per task k, (x_k, y_k): the two methods' final scores on it (finite
+    ones). Each replicate draws, task by task in the given order, first n_k indices into
+    x_k, then m_k into y_k, with replacement (`rng.integers(0, n, size=(reps, n))`, one
+    `numpy.random.default_rng(seed)` for the whole call), and averages the tasks' P_k.
+    Returns (P, low, high); NaNs when no task has both samples."""
+    rng = np.random.default_rng(seed)
+    point, draws = [], []
+    for x, y in pairs:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+        if x.size == 0 or y.size == 0:
+            continue
+        point.append(float(probability_of_improvement(x, y, lower_is_better)))
+        xs = x[rng.integers(0, x.size, size=(reps, x.size))]
+        ys = y[rng.integers(0, y.size, size=(reps, y.size))]
+        draws.append(probability_of_improvement(xs, ys, lower_is_better))
+    if not point:
+        return float("nan"), float("nan"), float("nan")
+    theta = np.mean(draws, axis=0)
+    lo, hi = np.quantile(theta, [(1 - confidence) / 2, (1 + confidence) / 2])
+    return float(np.mean(point)), float(lo), float(hi)
+
+
+# ----------------------------------------------------------------------------- periodicity
+
+PERIODICITY_MIN_STEPS = 64  # shorter episodes have too few frequency bins to tell
+PERIODICITY_BAND = 3  # the strongest frequency, to one bin either side (leakage)
+
+
+def spectral_peak_share(sequence: Sequence[float]) -> float:
+    """How periodic one actuator's action sequence a_1..a_T is: the share of its spectral
+    power (mean removed) in its strongest frequency.
+
+        x_t = a_t − mean(a),   P_k = |Σ_t x_t e^{−2πi·k·t/T}|²,   k = 1..⌊T/2⌋
+        share = max_k (P_{k−1} + P_k + P_{k+1}) / Σ_k P_k
+
+    The band of three adjacent bins holds the peak of a sine whose period does not divide
+    T (its power leaks into the neighbouring bin): a pure sine scores ≥ 0.85 whatever its
+    period, white noise about (3 + ln T/2) / (T/2) (0.02 at T = 1000), a square wave its
+    fundamental's 8/π² ≈ 0.81. NaN for a constant sequence (no power) or T < 2·band."""
+    a = np.asarray(sequence, dtype=float)
+    if a.size < 2 * PERIODICITY_BAND:
+        return float("nan")
+    power = np.abs(np.fft.rfft(a - a.mean()))[1:] ** 2
+    total = power.sum()
+    if not total > 1e-12 * max(1.0, float(np.sum(a * a))):
+        return float("nan")
+    band = np.convolve(power, np.ones(PERIODICITY_BAND), mode="valid")
+    return float(band.max() / total)
+
+
+def actuator_periodicity(actions: np.ndarray) -> np.ndarray:
+    """`spectral_peak_share` of every actuator (column) of one episode's (T, act_dim)
+    actions; all NaN for an episode shorter than PERIODICITY_MIN_STEPS."""
+    a = np.asarray(actions, dtype=float).reshape(len(actions), -1)
+    if len(a) < PERIODICITY_MIN_STEPS:
+        return np.full(a.shape[1], np.nan)
+    return np.array([spectral_peak_share(a[:, j]) for j in range(a.shape[1])])
+
+
+def periodicity_score(episodes: Sequence[np.ndarray]) -> float:
+    """A run's periodicity: the mean over its stored episodes (those of ≥
+    PERIODICITY_MIN_STEPS steps) of the mean over actuators (constant ones left out) of
+    `spectral_peak_share`. NaN when no episode qualifies."""
+    per_episode = []
+    for actions in episodes:
+        shares = actuator_periodicity(actions)
+        if np.isfinite(shares).any():
+            per_episode.append(float(np.nanmean(shares)))
+    return float(np.mean(per_episode)) if per_episode else float("nan")

@@ -37,6 +37,9 @@ LINESTYLES = ("-", "--", ":", "-.")
 PAPER_TASKS = ("Walker2d-v5", "Swimmer-v5", "Hopper-v5", "Ant-v5", "HalfCheetah-v5",
                "Humanoid-v5")
 ABLATION_ALGOS = ("cprl", "non_infonce", "non_cp")
+# The sweep name of the across-sweep view (analysis/across.py): its tables and figures join
+# the cells of every sweep of one protocol; files end in "_all_sweeps".
+ACROSS = "all sweeps"
 # SPEC section 5's sweeps, in the paper's order; other sweeps follow alphabetically.
 SWEEP_ORDER = ("main", "ablation_components", "ablation_Im", "ablation_In", "lower_bounds")
 
@@ -63,8 +66,11 @@ def algo_sort_key(algo: str) -> tuple[int, str]:
     return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), algo)
 
 
-def task_sort_key(env: str) -> tuple[int, str]:
-    return (PAPER_TASKS.index(env) if env in PAPER_TASKS else len(PAPER_TASKS), env)
+def task_sort_key(env: str) -> tuple[int, str, str]:
+    """Paper order (Table D2's columns), others after; a task with env_kwargs
+    ("Hopper-v5 [k=v]") right after its plain env id."""
+    base = env.split(" [", 1)[0]
+    return (PAPER_TASKS.index(base) if base in PAPER_TASKS else len(PAPER_TASKS), base, env)
 
 
 def sweep_sort_key(sweep: str) -> tuple[int, str]:

@@ -45,7 +45,7 @@ def run_finals(results: Results, options: Options) -> pd.DataFrame:
     rows = []
     for r in results.runs:
         steps = r.evals["step"].to_numpy()
-        row = {"run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.env,
+        row = {"run_id": r.run_id, "sweep": r.sweep, "algo": r.algo, "env": r.task,
                "grid": r.grid, "seed": r.seed, "status": r.status,
                "used": r.status == "complete" or options.include_incomplete}
         for name, column in (("final_return", "return_mean"), ("cot", "cot_mean"),
@@ -138,6 +138,11 @@ class Table:
     cells: dict[tuple[int, str], Cell]
     long: pd.DataFrame
     notes: list[str] = field(default_factory=list)
+    heading: str = ""  # the section's heading instead of "Sweep `NAME`"
+
+    @property
+    def section_title(self) -> str:
+        return self.heading or f"Sweep `{self.sweep or '(none)'}`"
 
     def row_label(self, i: int) -> str:
         return method_label(*self.rows[i])
@@ -164,14 +169,22 @@ def _seeds(group: pd.DataFrame, value: str) -> tuple[np.ndarray, list[int], int]
     return ok[value].to_numpy(dtype=float), sorted(ok["seed"].tolist()), len(group)
 
 
-def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
+def _columns(frame: pd.DataFrame, tasks: list[str] | None) -> list[str]:
+    """A section's task columns: its own tasks in paper order, or the given ones (the
+    across-sweep view keeps all six paper tasks, "—" where none has runs yet)."""
+    return sorted_tasks(frame["env"]) if tasks is None else list(tasks)
+
+
+def return_table(finals: pd.DataFrame, options: Options,
+                 tasks: list[str] | None = None) -> TableKind:
     """Table D2: per cell, mean ± SE over seeds of the runs' final-window returns; bold by
-    the SPEC rule within each task column."""
+    the SPEC rule within each task column. `tasks`: the columns (default: the section's
+    own tasks)."""
     sections = []
     for sweep, frame in _cell_groups(finals, "final_return"):
-        rows, tasks = method_rows(frame), sorted_tasks(frame["env"])
+        rows, columns = method_rows(frame), _columns(frame, tasks)
         cells, records = {}, []
-        for env in tasks:
+        for env in columns:
             column = []
             for algo, grid in rows:
                 group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
@@ -194,7 +207,8 @@ def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
         long = pd.DataFrame(records)
         long.insert(0, "sweep", sweep)
         sections.append(Table("d2_return", "Final return (mean ± SE over seeds)", sweep,
-                              tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
+                              columns, rows, cells, long,
+                              _missing_notes(rows, columns, frame)))
     notes = [_window_note(options)]
     if finals["algo"].map(is_reference).any():
         notes.append("Rows marked (reference) are another implementation, shown for comparison "
@@ -203,14 +217,15 @@ def return_table(finals: pd.DataFrame, options: Options) -> TableKind:
                      "Table D2", sections, notes)
 
 
-def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
+def iqm_table(finals: pd.DataFrame, options: Options,
+              tasks: list[str] | None = None) -> TableKind:
     """Table D2 (robust companion): IQM of the seeds' final returns with a 95% percentile
     interval from a stratified bootstrap over seeds (the task is the stratum)."""
     sections = []
     for sweep, frame in _cell_groups(finals, "final_return"):
-        rows, tasks = method_rows(frame), sorted_tasks(frame["env"])
+        rows, columns = method_rows(frame), _columns(frame, tasks)
         cells, records = {}, []
-        for env in tasks:
+        for env in columns:
             for i, (algo, grid) in enumerate(rows):
                 group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
                               & (frame["env"] == env)]
@@ -236,7 +251,8 @@ def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
         long = pd.DataFrame(records)
         long.insert(0, "sweep", sweep)
         sections.append(Table("d2_iqm", "Final return, IQM [95% bootstrap CI]", sweep,
-                              tasks, rows, cells, long, _missing_notes(rows, tasks, frame)))
+                              columns, rows, cells, long,
+                              _missing_notes(rows, columns, frame)))
     note = (f"IQM = scipy.stats.trim_mean(x, 0.25) over seeds; 95% percentile interval of "
             f"{options.bootstrap_reps} stratified-bootstrap replicates (bootstrap "
             f"seed {options.bootstrap_seed}); no interval for a single seed.")
@@ -246,12 +262,16 @@ def iqm_table(finals: pd.DataFrame, options: Options) -> TableKind:
 
 
 def _value_table(finals: pd.DataFrame, options: Options, value: str, kind: str, title: str,
-                 paper_item: str, normalize: bool, what: str) -> TableKind:
+                 paper_item: str, normalize: bool, what: str,
+                 columns: list[str] | None = None) -> TableKind:
+    """`columns`: the task columns to keep (a task without runs stays as "—"; one whose
+    runs have no value, e.g. a non-MuJoCo task's CoT, is dropped with a note)."""
     sections, notes = [], []
     for sweep, frame in _cell_groups(finals, value):
-        rows, all_tasks = method_rows(frame), sorted_tasks(frame["env"])
-        tasks = [t for t in all_tasks
-                 if np.isfinite(frame.loc[frame["env"] == t, value].to_numpy(float)).any()]
+        rows, all_tasks = method_rows(frame), _columns(frame, columns)
+        present = set(frame["env"])
+        tasks = [t for t in all_tasks if t not in present
+                 or np.isfinite(frame.loc[frame["env"] == t, value].to_numpy(float)).any()]
         dropped = [t for t in all_tasks if t not in tasks]
         section_notes = []
         if dropped:
@@ -296,16 +316,17 @@ def _value_table(finals: pd.DataFrame, options: Options, value: str, kind: str, 
                      [_window_note(options)] + notes)
 
 
-def cot_table(finals: pd.DataFrame, options: Options) -> TableKind:
+def cot_table(finals: pd.DataFrame, options: Options,
+              tasks: list[str] | None = None) -> TableKind:
     """CoT per method × task: mean ± SE over seeds of each run's final-window mean CoT
     (evaluations with an undefined CoT are left out; lower is better, so no bold)."""
     return _value_table(finals, options, "cot", "d3_cot",
                         "Cost of transport (J/m), mean ± SE over seeds", "Fig. D3",
-                        False, "CoT")
+                        False, "CoT", tasks)
 
 
 def bz2_table(finals: pd.DataFrame, options: Options, actions_only: bool = False,
-              per_step: bool = False) -> TableKind:
+              per_step: bool = False, tasks: list[str] | None = None) -> TableKind:
     """Normalized bzip2 size per method × task (Fig. D5): the seeds' mean of each run's
     final-window mean size, divided (with its SE) by the largest method mean of the task.
 
@@ -316,12 +337,80 @@ def bz2_table(finals: pd.DataFrame, options: Options, actions_only: bool = False
     what = "actions only" if actions_only else "states + actions"
     title = (f"Normalized bzip2 size per step, {what} (largest method = 1)" if per_step
              else f"Normalized bzip2 size, {what} (largest method = 1)")
-    table = _value_table(finals, options, value, kind, title, "Fig. D5", True, "bzip2")
+    table = _value_table(finals, options, value, kind, title, "Fig. D5", True, "bzip2",
+                         tasks)
     table.notes.append("Per step: the mean over episodes of size / T, so a short episode does "
                        "not look compressible; compare terminating tasks by these." if per_step
                        else "Total size per episode, as the paper's Fig. D5; on a task that "
                        "terminates it grows with the episode length (see the per-step table).")
     return table
+
+
+def periodicity_table(finals: pd.DataFrame, options: Options,
+                      tasks: list[str] | None = None) -> TableKind:
+    """How periodic each method's actions are (analysis/periodicity.py): mean ± SE over seeds
+    of each run's score, from the stored episodes of its last evaluation."""
+    table = _value_table(finals, options, "periodicity", "periodicity",
+                         "Periodicity of the actions, mean ± SE over seeds", "Fig. D4", False,
+                         "periodicity", tasks)
+    table.notes[:] = ["Per run: the share of each actuator's spectral power (mean removed) in "
+                      "its strongest frequency (±1 bin), averaged over actuators and the "
+                      "stored episodes of its last evaluation (≥ 64 steps); 1 is a pure sine, "
+                      "about 0.02 white noise over 1000 steps."] + table.notes[1:]
+    return table
+
+
+LEARN_LINE = 0.6  # "does every method learn?": below this multiple of SAC's, look closer
+LEARN_BASELINE = "sac"
+
+
+def learn_table(finals: pd.DataFrame, options: Options,
+                tasks: list[str] | None = None) -> TableKind:
+    """Does every method learn? Per cell: the method's mean final return (Table D2's mean)
+    as a multiple of SAC's on the same task and sweep,
+
+        ratio = mean_i x_i(method) / mean_j x_j(SAC),
+
+    marked when below LEARN_LINE (0.6×). Undefined where SAC has no runs or a mean ≤ 0."""
+    sections = []
+    for sweep, frame in _cell_groups(finals, "final_return"):
+        rows, columns = method_rows(frame), _columns(frame, tasks)
+        base_grid = next((g for a, g in rows if a == LEARN_BASELINE), None)
+        cells, records = {}, []
+        for env in columns:
+            base = frame[(frame["algo"] == LEARN_BASELINE) & (frame["grid"] == base_grid)
+                         & (frame["env"] == env)]
+            base_mean, _, base_n = stats.mean_se(base["final_return"].to_numpy(float))
+            for i, (algo, grid) in enumerate(rows):
+                group = frame[(frame["algo"] == algo) & (frame["grid"] == grid)
+                              & (frame["env"] == env)]
+                x, seeds, _ = _seeds(group, "final_return")
+                mean, _, n = stats.mean_se(x)
+                ratio = mean / base_mean if n and base_n and base_mean > 0 else math.nan
+                below = bool(math.isfinite(ratio) and ratio < LEARN_LINE)
+                if not n:
+                    text = DASH
+                elif not base_n:
+                    text = "no SAC runs"
+                elif not base_mean > 0:
+                    text = "n/a (SAC's mean ≤ 0)"
+                else:
+                    text = f"{ratio:.2f}×" + (f" (< {LEARN_LINE:g}×)" if below else "")
+                cells[(i, env)] = Cell(text, below)
+                records.append({"algo": algo, "grid": grid, "env": env, "mean": mean,
+                                "n": n, "sac_mean": base_mean, "sac_n": base_n,
+                                "ratio": ratio, "below_line": below,
+                                "seeds": " ".join(map(str, seeds))})
+        long = pd.DataFrame(records)
+        long.insert(0, "sweep", sweep)
+        sections.append(Table("learn", "Final return as a multiple of SAC's", sweep,
+                              columns, rows, cells, long,
+                              _missing_notes(rows, columns, frame)))
+    note = (f"Does every method learn? Each cell: the method's mean final return (Table D2) "
+            f"over SAC's on the same task; below {LEARN_LINE:g}× (in bold) calls for a closer "
+            "look.")
+    return TableKind("table_learn", "Does every method learn? Final return as a multiple of "
+                     "SAC's", "Table D2", sections, [_window_note(options), note])
 
 
 def _window_note(options: Options) -> str:
@@ -330,21 +419,31 @@ def _window_note(options: Options) -> str:
 
 
 def _missing_notes(rows, tasks, frame: pd.DataFrame) -> list[str]:
+    """What has no runs: whole tasks ("no runs yet for any method on X") first, then
+    single cells ("no runs for METHOD × TASK")."""
+    empty = [env for env in tasks if not (frame["env"] == env).any()]
     missing = []
     for env in tasks:
+        if env in empty:
+            continue
         for algo, grid in rows:
             if not ((frame["algo"] == algo) & (frame["grid"] == grid)
                     & (frame["env"] == env)).any():
                 missing.append(f"{method_label(algo, grid)} × {env}")
-    return [f"no runs for {', '.join(missing)}"] if missing else []
+    notes = [f"no runs yet for any method on {', '.join(empty)}"] if empty else []
+    return notes + ([f"no runs for {', '.join(missing)}"] if missing else [])
 
 
-def build_tables(finals: pd.DataFrame, options: Options) -> list[TableKind]:
-    return [return_table(finals, options), iqm_table(finals, options),
-            cot_table(finals, options), bz2_table(finals, options),
-            bz2_table(finals, options, actions_only=True),
-            bz2_table(finals, options, per_step=True),
-            bz2_table(finals, options, actions_only=True, per_step=True)]
+def build_tables(finals: pd.DataFrame, options: Options,
+                 tasks: list[str] | None = None) -> list[TableKind]:
+    """Every method × task table kind, in the report's order. `tasks`: fixed columns."""
+    return [return_table(finals, options, tasks), iqm_table(finals, options, tasks),
+            learn_table(finals, options, tasks), cot_table(finals, options, tasks),
+            bz2_table(finals, options, tasks=tasks),
+            bz2_table(finals, options, actions_only=True, tasks=tasks),
+            bz2_table(finals, options, per_step=True, tasks=tasks),
+            bz2_table(finals, options, actions_only=True, per_step=True, tasks=tasks),
+            periodicity_table(finals, options, tasks)]
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -359,7 +458,7 @@ def to_markdown(kind: TableKind) -> str:
     if not kind.sections:
         out += ["No data for this table.", ""]
     for t in kind.sections:
-        out += [f"## Sweep `{t.sweep or '(none)'}`", ""]
+        out += [f"## {t.section_title}", ""]
         out.append("| Method | " + " | ".join(map(_md_escape, t.columns)) + " |")
         out.append("| --- |" + " --- |" * len(t.columns))
         for i in range(len(t.rows)):
@@ -389,7 +488,8 @@ def to_latex(kind: TableKind) -> str:
     out = [f"% {kind.title} ({kind.paper_item}). Generated by cprl-report; needs booktabs."]
     for t in kind.sections:
         out += ["\\begin{table}[t]", "\\centering", "\\small",
-                f"\\caption{{{tex_escape(t.title)}; sweep {tex_escape(t.sweep or '(none)')}}}",
+                f"\\caption{{{tex_escape(t.title)}; "
+                f"{tex_escape(t.heading or 'sweep ' + (t.sweep or '(none)'))}}}",
                 "\\begin{tabular}{l" + "c" * len(t.columns) + "}", "\\toprule",
                 " & ".join(["Method"] + [tex_escape(c) for c in t.columns]) + " \\\\",
                 "\\midrule"]

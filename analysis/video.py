@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.figures import safe_name, sweep_label
-from analysis.load import Results, Run
+from analysis.load import Results, Run, task_label
 from analysis.style import algo_sort_key, display_name, method_label, sweep_sort_key, task_sort_key
 from cprl import render as rd
 
@@ -331,14 +331,18 @@ def _save_strip(image: np.ndarray, stem: Path) -> list[Path]:
 
 # ----------------------------------------------------------------------------- the section
 
-def _mujoco_env(env_id: str, envs: dict):
-    """The task's env (made once per report), or None when it is not a MuJoCo task."""
-    if env_id not in envs:
+def _mujoco_env(env_id: str, envs: dict, env_kwargs: dict | None = None):
+    """The task's env (made once per report and task), or None when it is not a MuJoCo task
+    or cannot be made with the run's env_kwargs (the replay checks every observation, so an
+    env made differently from the trainer's is never drawn)."""
+    key = task_label(env_id, env_kwargs or {})
+    if key not in envs:
         try:
-            envs[env_id] = rd.make_mujoco_env(env_id)
+            envs[key] = (rd.make_mujoco_env(env_id, env_kwargs) if env_kwargs
+                         else rd.make_mujoco_env(env_id))
         except rd.RenderError:
-            envs[env_id] = None
-    return envs[env_id]
+            envs[key] = None
+    return envs[key]
 
 
 def _candidates(runs: list[Run], finals) -> tuple[list[tuple[Run, float]], bool]:
@@ -408,16 +412,21 @@ def build_gaits(results: Results, finals, fig_dir: Path, previous: Path | None =
     renderers: dict = {}
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in results.runs:
-        groups.setdefault((run.sweep, run.env), []).append(run)
+        groups.setdefault((run.sweep, run.task), []).append(run)
     order = sorted(groups, key=lambda k: (sweep_sort_key(k[0]), task_sort_key(k[1])))
     sections, not_mujoco = [], set()
     try:
-        for sweep, env_id in order:
-            env = _mujoco_env(env_id, envs)
-            if env is None:
-                not_mujoco.add(env_id)
+        for sweep, task in order:
+            runs = groups[(sweep, task)]
+            env_id = task
+            env = _mujoco_env(runs[0].env, envs, runs[0].env_kwargs)
+            if env is None and runs[0].env_kwargs:
+                gaits.notes.append(f"gaits, sweep {sweep_label(sweep)}, {task}: not drawn: "
+                                   "no MuJoCo env could be made with these env_kwargs")
                 continue
-            runs = groups[(sweep, env_id)]
+            if env is None:
+                not_mujoco.add(task)
+                continue
             by_algo: dict[str, list[Run]] = {}
             for run in runs:
                 by_algo.setdefault(run.algo, []).append(run)

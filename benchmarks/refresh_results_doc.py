@@ -6,6 +6,12 @@
   the report (its title in bold, the one-sweep heading dropped). With `sweep=NAME` after the
   file name, only that sweep's section (the title and the notes above the sections stay).
 - Every `figures/NAME.png` the page links to is copied from the report into docs/figures/.
+- Between `<!-- figure: NAME.png ALT -->` and `<!-- /figure -->` it puts the link
+  `![ALT](figures/NAME.png)` when the report has that figure, and a line saying it is not drawn
+  yet when it has not (a figure of runs still to come, e.g. Fig. D4 on Humanoid-v5).
+- Between `<!-- coverage -->` and `<!-- /coverage -->` it puts which (method, task) cells of
+  the across-sweep Table D2 have runs, from which sweep, and which tasks still wait for runs
+  (the report's `tables/sources_all_sweeps.csv`).
 - Between `<!-- cost -->` and `<!-- /cost -->` it puts the measured wall time of each trial
   (trial.json's attempts) and each SB3 reference run (config.json's or timing.json's wall_s)
   of `--sweep`; between `<!-- cost: results/NAME -->` and `<!-- /cost -->`, of that
@@ -29,6 +35,12 @@ TABLE = re.compile(r"(<!-- report: (tables/[\w.-]+\.md)(?: sweep=([\w.+-]+))? --
                    r"(<!-- /report -->)", re.S)
 COST = re.compile(r"(<!-- cost(?:: ([\w./+-]+))? -->\n).*?(<!-- /cost -->)", re.S)
 FIGURE = re.compile(r"\]\(figures/([\w.+-]+\.png)\)")
+FIGURE_IF = re.compile(r"(<!-- figure: ([\w.+-]+\.png) (.*?) -->\n).*?(<!-- /figure -->)", re.S)
+COVERAGE = re.compile(r"(<!-- coverage -->\n).*?(<!-- /coverage -->)", re.S)
+PAPER_TASKS = ("Walker2d-v5", "Swimmer-v5", "Hopper-v5", "Ant-v5", "HalfCheetah-v5",
+               "Humanoid-v5")
+METHODS = (("cprl", "CPRL"), ("lzsac", "LZSAC"), ("rpc", "RPC"), ("vib", "VIB"),
+           ("sac", "SAC"), ("sb3_sac", "SB3 SAC"))
 
 
 def table_text(path: Path, sweep: str | None = None) -> str:
@@ -37,10 +49,49 @@ def table_text(path: Path, sweep: str | None = None) -> str:
         if line.startswith("## Sweep "):
             inside = sweep is None or line == f"## Sweep `{sweep}`"
             continue
+        if line.startswith("## All sweeps of one protocol"):  # the across-sweep tables
+            continue
+        if line.startswith("## Across sweeps"):  # provenance.md's across-sweep section
+            inside = sweep is None
         if not inside or (not line.strip() and lines and not lines[-1].strip()):
             continue
-        lines.append(f"**{line[2:]}**" if line.startswith("# ") else line)
+        # the file's headings become bold lines, so that the page keeps its own outline
+        lines.append(f"**{line[3:]}**" if line.startswith("## ") else
+                     f"**{line[2:]}**" if line.startswith("# ") else line)
     return "\n".join(lines).strip() + "\n"
+
+
+def figure_text(report: Path, name: str, alt: str) -> str:
+    if (report / "figures" / name).exists():
+        return f"![{alt}](figures/{name})\n"
+    return f"_Not drawn yet: the report has no `figures/{name}` (its runs are not shipped yet)._\n"
+
+
+def coverage_text(report: Path) -> str:
+    """Which cells of the across-sweep Table D2 have runs (sweep, runs in the tables)."""
+    import csv
+
+    path = report / "tables" / "sources_all_sweeps.csv"
+    cells = {}
+    if path.exists():
+        with open(path, newline="") as f:
+            cells = {(r["algo"], r["task"]): r for r in csv.DictReader(f)}
+    rows = ["| task | " + " | ".join(name for _, name in METHODS) + " |",
+            "| --- |" + " --- |" * len(METHODS)]
+    whole, partial, none = [], [], []
+    for task in PAPER_TASKS:
+        texts = []
+        for algo, _ in METHODS:
+            cell = cells.get((algo, task))
+            texts.append(f"{cell['source_sweep']} ({cell['n_used']})" if cell else "not yet")
+        rows.append(f"| {task} | " + " | ".join(texts) + " |")
+        have = sum(t != "not yet" for t in texts)
+        (whole if have == len(METHODS) else partial if have else none).append(task)
+    lines = ["\n".join(rows), "",
+             "Each cell: the sweep it comes from (runs in the final tables). Every method and "
+             f"SB3 SAC: {', '.join(whole) or 'no task yet'}. Some methods still to come: "
+             f"{', '.join(partial) or 'none'}. No runs yet: {', '.join(none) or 'none'}."]
+    return "\n".join(lines) + "\n"
 
 
 def attempt_seconds(attempt: dict) -> float | None:
@@ -118,6 +169,11 @@ def main(argv=None) -> int:
     p.add_argument("--doc", type=Path, default=DOCS / "results.md")
     args = p.parse_args(argv)
     text = args.doc.read_text()
+    text = FIGURE_IF.sub(lambda m: m.group(1) + "\n" + figure_text(args.report, m.group(2),
+                                                                  m.group(3)) + "\n"
+                         + m.group(4), text)
+    text = COVERAGE.sub(lambda m: m.group(1) + "\n" + coverage_text(args.report) + "\n"
+                        + m.group(2), text)
     missing = [name for _, name, _, _ in TABLE.findall(text)
                if not (args.report / name).exists()]
     figures = sorted(set(FIGURE.findall(text)))

@@ -11,7 +11,7 @@ steps) from an open-loop periodic policy, written as a run folder in the trainer
 settings and Mesa's thread count (`LP_NUM_THREADS`) start clean:
 
 - `cprl-render (mp4)`: the whole command, end to end (replay, render, caption, encode), on
-  the full episode: the number the README quotes.
+  the full episode: the number docs/performance.md quotes.
 - the parts, per frame, on `--frames` frames (default 200), scaled to 1000: the checked
   replay (physics only); drawing with the settings `cprl-render` uses (`RenderSettings()`:
   4x multisampling, a 1024 shadow map); with MuJoCo's defaults (4096 shadow map); without

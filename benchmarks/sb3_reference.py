@@ -87,9 +87,10 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(seed)
     settings = sb3_settings(args)
-    train_env, eval_env = make_env(env_id), make_env(env_id)
+    train_env, eval_env = make_env(env_id, args.env_kwargs), make_env(env_id, args.env_kwargs)
     act_dim = int(np.prod(train_env.action_space.shape))
-    config = {"algo": ALGO, "env": env_id, "seed": seed, "steps": steps,
+    config = {"algo": ALGO, "env": env_id, "env_kwargs": args.env_kwargs, "seed": seed,
+              "steps": steps,
               "learning_starts": args.learning_starts, "batch_size": settings["batch_size"],
               "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
               "reference": True, "implementation": "stable-baselines3",
@@ -178,9 +179,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false",
                    help="write no tb/ (TensorBoard events of the CSV rows)")
+    p.add_argument("--env-kwargs", default="{}", metavar="JSON",
+                   help="gym.make keyword arguments, as the env_kwargs config key, e.g. "
+                        "'{\"ctrl_cost_weight\": 0.0}'")
     p.add_argument("--out", type=Path, required=True, help="e.g. results/repro")
     p.add_argument("--worker", nargs=2, metavar=("ENV", "SEED"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    from cprl.config import coerce_value
+    from cprl.errors import ConfigError
+
+    try:
+        args.env_kwargs = coerce_value("env_kwargs", args.env_kwargs, typed=False)
+    except ConfigError as err:
+        print(f"sb3_reference: error: --env-kwargs: {err}", file=sys.stderr)
+        return 2
 
     if args.worker:  # one run, in this process
         env_id, seed = args.worker[0], int(args.worker[1])
@@ -196,13 +208,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     from cprl.envs import check_env_id
-    from cprl.errors import ConfigError
 
     for env_id in args.envs:
         try:
-            check_env_id(env_id)
+            check_env_id(env_id, args.env_kwargs)
         except ConfigError as err:
-            print(f"sb3_reference: error: --envs: {err}", file=sys.stderr)
+            flag = "--env-kwargs" if err.field == "env_kwargs" else "--envs"
+            print(f"sb3_reference: error: {flag}: {err}", file=sys.stderr)
             return 2
     args.out.mkdir(parents=True, exist_ok=True)
     todo = [(e, s) for e in args.envs for s in args.seeds
@@ -213,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     forward = ["--steps", args.steps, "--learning-starts", args.learning_starts,
                "--eval-every", args.eval_every, "--eval-episodes", args.eval_episodes,
                "--log-every", args.log_every, "--threads", args.threads, "--out", args.out,
+               "--env-kwargs", json.dumps(args.env_kwargs),
                *([] if args.tensorboard else ["--no-tensorboard"])]
     running: list[tuple[subprocess.Popen, str]] = []
     failed = []

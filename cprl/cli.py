@@ -48,12 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         return fail(str(err))
 
+    from cprl.api import run_folders
     from cprl.train import DivergenceError, RunConflictError, train
 
     out = Path(args.out)
-    seeds = cfg.seed_list
-    run_dirs = [out] if len(seeds) == 1 else [out / f"s{s}" for s in seeds]
-    checkpoint = out / "checkpoint"
+    run_dirs, checkpoint = run_folders(cfg, out)
     try:
         result = train(cfg, run_dirs, checkpoint_dir=checkpoint, progress=not args.quiet)
     except RunConflictError as err:

@@ -13,6 +13,8 @@ How a value is read (`Config._read`, one rule per field type):
 - str: stripped of surrounding blanks.
 - float | None: also None, and the words none, null and the empty string.
 - list[int]: a list of ints, or the text "0,1,2" / "[0,1,2]".
+- dict: a mapping with string keys and JSON values, or its JSON text
+  ('{"ctrl_cost_weight": 0.0}'); `env_kwargs` is the one such key.
 
 The words (and the list text) are for `--set` strings, config.json and Python callers. YAML
 sweep values carry their own type and are validated with `typed=True`: there a string is never
@@ -76,6 +78,9 @@ class Config(BaseModel):
     # Seeds trained in one process (seed-vectorized). Empty: just `seed`.
     seeds: Annotated[list[Annotated[int, Field(ge=0)]],
                      Says("must all be >= 0, got {value}")] = Field(default_factory=list)
+    # Keyword arguments of gym.make(env, **env_kwargs), as RL Zoo's env_kwargs: e.g.
+    # {"ctrl_cost_weight": 0.0}. Checked against the env by make_config (cprl.envs).
+    env_kwargs: dict[str, Any] = Field(default_factory=dict)
 
     # --- Algorithm C1 / Table D1 ---
     learning_starts: int = Field(10_000, ge=0)  # uniform-random steps before updates start
@@ -198,9 +203,9 @@ class Config(BaseModel):
     @property
     def uses_fused_update(self) -> bool:
         """`fused_update` resolved. auto: fused for the methods and run lengths where the
-        fused path was measured faster as a whole process, cold compile included (README,
-        Speed): every method with a fused path (all but lzsac) on the CPU, with at least
-        FUSED_AUTO_MIN_UPDATES updates."""
+        fused path was measured faster as a whole process, cold compile included
+        (docs/performance.md, Speed): every method with a fused path (all but lzsac) on the
+        CPU, with at least FUSED_AUTO_MIN_UPDATES updates."""
         if self.fused_update != "auto":
             return self.fused_update
         updates = max(self.steps - self.learning_starts, 0) * self.updates_per_step
@@ -213,11 +218,13 @@ class Config(BaseModel):
 
 
 def _type_name(annotation: Any) -> str:
-    """'int', 'float', 'float | None', 'bool', 'bool | auto', 'str' (Literal too) or
-    'list[int]'."""
+    """'int', 'float', 'float | None', 'bool', 'bool | auto', 'str' (Literal too),
+    'list[int]' or 'dict'."""
     origin = typing.get_origin(annotation)
     if origin is Literal:
         return "str"
+    if origin is dict:
+        return "dict"
     if origin in (types.UnionType, typing.Union):
         inner = [a for a in typing.get_args(annotation) if a is not type(None)]
         if bool in inner and any(typing.get_origin(a) is Literal for a in inner):
@@ -228,7 +235,8 @@ def _type_name(annotation: Any) -> str:
     return annotation.__name__
 
 
-# fused_update: auto. Hopper-v5, 10k steps, Xeon, 2 threads (README, Speed; commit be2db48):
+# fused_update: auto. Hopper-v5, 10k steps, Xeon, 2 threads (docs/performance.md, Speed;
+# commit be2db48):
 # a cold compile costs 27-72 s of whole-process time (vib to rpc) and the fused path saves
 # 2.7-7.1 ms per update, so each method pays after 8.6k-15.5k updates; 20k leaves a margin.
 # Below it, and for lzsac (no fused path) and GPUs (not timed), the eager update runs.
@@ -328,6 +336,35 @@ def _read_int_list(value: Any, typed: bool) -> list[int]:
     raise ValueError(f"must be a list of integers, got {_shown(value)}")
 
 
+# gym.make keywords the harness sets itself: the renderer makes its own off-screen context.
+RESERVED_ENV_KWARGS = ("render_mode",)
+_ENV_KWARGS_EXAMPLE = '{"ctrl_cost_weight": 0.0}'
+
+
+def _read_dict(value: Any, typed: bool) -> dict[str, Any]:
+    """env_kwargs: a mapping of keyword names to JSON values (config.json must hold it), or,
+    from --set, its JSON text."""
+    if isinstance(value, str) and not typed:
+        try:
+            value = json.loads(value) if value.strip() else {}
+        except ValueError as err:
+            raise ValueError(f"must be a JSON object such as '{_ENV_KWARGS_EXAMPLE}', got "
+                             f"{value!r} ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"must be a mapping of keyword arguments such as "
+                         f"{_ENV_KWARGS_EXAMPLE}, got {_shown(value)}")
+    for key in value:
+        if not isinstance(key, str) or not key.isidentifier():
+            raise ValueError(f"keys must be keyword names, got {key!r}")
+        if key in RESERVED_ENV_KWARGS:
+            raise ValueError(f"{key!r} is set by the harness, not by env_kwargs")
+    try:  # what config.json can hold, and nothing else (no NaN, no Python objects)
+        return json.loads(json.dumps(value, allow_nan=False))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"values must be JSON numbers, strings, booleans, null, lists or "
+                         f"mappings ({err}), got {value!r}") from None
+
+
 _READERS = {
     "int": lambda value, typed: parse_int(value),
     "float": lambda value, typed: parse_float(value),
@@ -336,6 +373,7 @@ _READERS = {
     "bool | auto": _read_bool_or_auto,
     "str": _read_str,
     "list[int]": _read_int_list,
+    "dict": _read_dict,
 }
 
 
@@ -405,7 +443,7 @@ def make_config(algo: str = "cprl", env: str = "Hopper-v5", seed: Any = 0,
     if check_env:
         from cprl.envs import check_env_id  # same layer; gymnasium loads only when needed
 
-        check_env_id(cfg.env)
+        check_env_id(cfg.env, cfg.env_kwargs)
     return cfg
 
 

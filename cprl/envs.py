@@ -7,11 +7,21 @@
   world), so that an episode's distance is d = x(T) - x(0) (SPEC section 4).
 
 Non-MuJoCo tasks (e.g. Pendulum-v1) come back from `make_env` as `gym.make` made them.
+
+`env_kwargs` (a config key) are `gym.make`'s keyword arguments, `gym.make(env_id,
+**env_kwargs)`. An id "module:EnvId" imports `module` first, which registers EnvId; a module
+that is not installed is looked up in the current folder too, as `python -m` would, so that
+`cprl-train --env examples.custom_robot:Rover-v0` works from the repository root.
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib
+import inspect
+import os
+import sys
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -25,8 +35,27 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def check_env_id(env_id: str) -> None:
-    """Raise `ConfigError("env", ...)` unless `env_id` makes an env with a Box action space."""
+def import_env_module(env_id: str) -> None:
+    """Import the module of a "module:EnvId" id (gym.make would), trying the current folder
+    when it is not on the path: a console script's path holds its bin folder, not the cwd."""
+    module, sep, _ = env_id.partition(":")
+    if not sep or not module or module in sys.modules:
+        return
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        top = module.split(".")[0]
+        cwd = os.getcwd()
+        if err.name != top or cwd in sys.path:
+            raise
+        sys.path.append(cwd)
+        importlib.import_module(module)
+
+
+def check_env_id(env_id: str, env_kwargs: dict[str, Any] | None = None) -> None:
+    """Raise `ConfigError("env", ...)` unless `env_id` makes an env with a Box action space,
+    and `ConfigError("env_kwargs", ...)` unless `gym.make(env_id, **env_kwargs)` makes one
+    that resets and takes a step."""
     registry = gym.envs.registry
     # "module:EnvId" ids register themselves on import, so only gym.make can judge them.
     if ":" not in env_id and env_id not in registry:
@@ -34,10 +63,14 @@ def check_env_id(env_id: str) -> None:
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise ConfigError("env", f"{env_id!r} is not a registered Gymnasium id{hint}")
     try:
-        env = gym.make(env_id)
+        env = make_env(env_id)
     except Exception as err:  # any failure to build the env is a bad `env` value
+        hint = ""
+        if isinstance(err, ModuleNotFoundError) and ":" in env_id:
+            hint = (f" (an id module:EnvId imports {env_id.partition(':')[0]!r}: run from the "
+                    "folder that holds it, or install it)")
         raise ConfigError(
-            "env", _one_line(f"cannot make {env_id!r}: {type(err).__name__}: {err}")
+            "env", _one_line(f"cannot make {env_id!r}: {type(err).__name__}: {err}{hint}")
         ) from err
     try:
         space = env.action_space
@@ -49,6 +82,43 @@ def check_env_id(env_id: str) -> None:
             )
     finally:
         env.close()
+    if env_kwargs:
+        check_env_kwargs(env_id, env_kwargs)
+
+
+def _keywords(env_id: str) -> list[str]:
+    """The keyword arguments the env's class takes (for an error's hint); [] if unknown."""
+    try:
+        entry = gym.spec(env_id.partition(":")[2] or env_id).entry_point
+        cls = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+        params = inspect.signature(cls).parameters.values()
+    except Exception:  # noqa: BLE001 - a hint only
+        return []
+    return [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+
+
+def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
+    """As far as Gymnasium can tell: the env is made with them, resets and takes one step
+    (a value of the wrong kind often fails only there). `ConfigError("env_kwargs", ...)`."""
+    try:
+        env = make_env(env_id, env_kwargs)
+    except Exception as err:
+        hint = ""
+        if isinstance(err, TypeError) and "keyword" in str(err) and _keywords(env_id):
+            hint = f"; {env_id} takes {', '.join(_keywords(env_id))}"
+        raise ConfigError("env_kwargs", _one_line(
+            f"gym.make({env_id!r}, **{env_kwargs}) fails: {type(err).__name__}: {err}{hint}")
+        ) from None
+    try:
+        env.reset(seed=0)
+        space = env.action_space
+        env.step(((space.low + space.high) / 2).astype(space.dtype))
+    except Exception as err:
+        raise ConfigError("env_kwargs", _one_line(
+            f"{env_id} with {env_kwargs} is made but fails to reset or step: "
+            f"{type(err).__name__}: {err}")) from None
+    finally:
+        env.close()
 
 
 def is_mujoco(env: gym.Env) -> bool:
@@ -56,9 +126,10 @@ def is_mujoco(env: gym.Env) -> bool:
     return isinstance(env.unwrapped, MujocoEnv)
 
 
-def make_env(env_id: str) -> gym.Env:
-    """`gym.make(env_id)`, metered by `EnergyMeter` when it is a MuJoCo task."""
-    env = gym.make(env_id)
+def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.Env:
+    """`gym.make(env_id, **env_kwargs)`, metered by `EnergyMeter` when it is a MuJoCo task."""
+    import_env_module(env_id)
+    env = gym.make(env_id, **(env_kwargs or {}))
     return EnergyMeter(env) if is_mujoco(env) else env
 
 

@@ -141,7 +141,14 @@ def run(argv: list[str] | None = None) -> int:
 
     from cprl.config import config_from_dict
     from cprl.errors import ConfigError
-    from cprl.policy import POLICY_FILE, PolicyError, build_agent, read_policy
+    from cprl.policy import (
+        POLICY_FILE,
+        PolicyError,
+        acting_device,
+        build_agent,
+        policy_config,
+        read_policy,
+    )
 
     policy_path = run_dir / POLICY_FILE
     if not policy_path.is_file():
@@ -153,10 +160,7 @@ def run(argv: list[str] | None = None) -> int:
         raise EvalError(f"{run_dir / 'config.json'}: {err}") from None
     try:
         state = read_policy(policy_path)
-        try:
-            saved_cfg = config_from_dict(state["config"])
-        except ConfigError as err:
-            raise PolicyError(f"{policy_path}: damaged config ({err})") from None
+        saved_cfg = policy_config(state, policy_path)
         if state["algo"] != cfg.algo:
             raise PolicyError(f"{policy_path}: a {state['algo']} policy, but config.json says "
                               f"algo={cfg.algo!r}")
@@ -183,7 +187,7 @@ def run(argv: list[str] | None = None) -> int:
     check_output(out, run_dir)
 
     try:
-        env = make_env(cfg.env)
+        env = make_env(cfg.env, cfg.env_kwargs)
     except Exception as err:
         raise EvalError(f"cannot make env {cfg.env!r}: {type(err).__name__}: "
                         f"{one_line(err, 150)}") from None
@@ -196,10 +200,8 @@ def run(argv: list[str] | None = None) -> int:
                             f"{act_dim}")
         recorded = state["evaluation"]
         # The run's evaluation conditions, so its float32 actions come out bit for bit.
-        device_name = recorded["device"]
-        if device_name.startswith("cuda") and not torch.cuda.is_available():
-            device_name = "cpu"
-        device = torch.device(device_name)
+        device = acting_device(state)
+        device_name = str(device)
         torch.set_num_threads(recorded["threads"])
         torch.set_flush_denormal(True)  # as the trainer does
         try:

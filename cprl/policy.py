@@ -2,8 +2,9 @@
 
 The trainer writes RUN_DIR/policy.pt right after every evaluation, one file per seed: a
 seed-vectorized run batches its networks along a member axis, and each folder gets its own
-seed's slice, so every policy.pt is a one-seed policy. `cprl-eval` (cprl/evaluate.py) reads
-it back.
+seed's slice, so every policy.pt is a one-seed policy. `cprl-eval` (cprl/evaluate.py) and
+`cprl.load_policy` (cprl/api.py) read it back; `cprl-export` (cprl/export.py) turns it into
+an ONNX graph.
 
 Format (version 1): a dict that `torch.load(path, weights_only=True)` reads.
 
@@ -29,6 +30,8 @@ from pathlib import Path
 import torch
 
 from cprl import registry
+from cprl.config import Config, config_from_dict
+from cprl.errors import ConfigError
 from cprl.logger import write_atomic
 
 POLICY_FILE = "policy.pt"
@@ -102,6 +105,27 @@ def read_policy(path: Path) -> dict:
     return state
 
 
+def policy_config(state: dict, path: Path) -> Config:
+    """The run config a policy.pt carries, checked as far as the file alone allows."""
+    try:
+        cfg = config_from_dict(state["config"])
+    except ConfigError as err:
+        raise PolicyError(f"{path}: damaged config ({err})") from None
+    if cfg.algo != state["algo"]:
+        raise PolicyError(f"{path}: damaged (a {state['algo']} policy whose config says "
+                          f"algo={cfg.algo!r})")
+    return cfg
+
+
+def acting_device(state: dict) -> torch.device:
+    """The device the policy's evaluation ran on, or the CPU when that was a GPU not here
+    (floats may then differ in the last bit)."""
+    name = state["evaluation"]["device"]
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        name = "cpu"
+    return torch.device(name)
+
+
 class PolicyAgent:
     """`cprl.train.evaluate`'s agent over a saved policy: `seeds` and `act(obs, None)`.
 
@@ -116,8 +140,23 @@ class PolicyAgent:
     def act(self, obs: torch.Tensor, streams=None) -> torch.Tensor:
         if streams is not None:
             raise ValueError("a saved policy acts deterministically only (streams=None)")
-        batch = obs.repeat(self.members, 1, 1) if self.members > 1 else obs
-        return self.agent.act(batch, None)[:1]
+        return self.agent.act(self._members(obs), None)[:1]
+
+    @torch.no_grad()
+    def sample(self, obs: torch.Tensor, latent_noise: torch.Tensor | None,
+               action_noise: torch.Tensor) -> torch.Tensor:
+        """The stochastic policy in [-1, 1] from the given standard-normal noise (all
+        [1, N, .]): a = tanh(mean + std * noise) on z = mean + std * latent_noise."""
+        x = self.agent.policy_input(self._members(obs), None if latent_noise is None
+                                    else self._members(latent_noise))
+        return self.agent.policy.sample_action(x, self._members(action_noise))[:1]
+
+    @property
+    def latent_noise_dim(self) -> int:
+        return self.agent.latent_noise_dim()
+
+    def _members(self, x: torch.Tensor) -> torch.Tensor:
+        return x.repeat(self.members, 1, 1) if self.members > 1 else x
 
 
 def build_agent(state: dict, cfg, device: torch.device, seed: int,

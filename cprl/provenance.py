@@ -57,7 +57,7 @@ def code_version(root: Path | None = None) -> dict:
     try:
         version = metadata.version(PACKAGE)
     except metadata.PackageNotFoundError:
-        from cprl import __version__ as version
+        from cprl.version import __version__ as version
     return {"git_commit": None, "git_dirty": None, "package_version": version}
 
 

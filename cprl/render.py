@@ -45,7 +45,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Iterable, Iterator  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import mujoco  # noqa: E402
@@ -60,7 +60,7 @@ STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 MAX_SIDE = 4096
 GIF_MAX_FPS = 50  # GIF delays are whole centiseconds; browsers slow delays under 20 ms
 
-# Encoder settings (see the README's speed section for why).
+# Encoder settings (see docs/performance.md, Rendering speed, for why).
 X264_PARAMS = ["-preset", "veryfast", "-crf", "23", "-movflags", "+faststart"]
 WEBP_QUALITY, WEBP_METHOD = 80, 4
 
@@ -94,6 +94,7 @@ class Episode:
     rewards: np.ndarray  # (T,)
     energy: float  # stored E (J), NaN when absent
     distance: float  # stored d (m), NaN when absent
+    env_kwargs: dict = field(default_factory=dict)  # config.json's env_kwargs (gym.make's)
 
     @property
     def length(self) -> int:
@@ -116,6 +117,8 @@ def read_config(run_dir: Path) -> dict:
         raise RenderError(f"{path}: unreadable ({one_line(err, 120)})") from err
     if not isinstance(config, dict) or not isinstance(config.get("env"), str):
         raise RenderError(f"{path}: has no env id")
+    if not isinstance(config.get("env_kwargs", {}), dict):
+        raise RenderError(f"{path}: env_kwargs is not a mapping")
     return config
 
 
@@ -174,13 +177,14 @@ def load_episode(run_dir: Path, index: int) -> Episode:
     return Episode(run_dir=run_dir, index=index, n_episodes=n, env_id=config["env"],
                    algo=str(config.get("algo", "?")), reset_seed=int(seeds[index]),
                    states=states, actions=actions, rewards=np.asarray(rewards, float),
-                   energy=energy, distance=distance)
+                   energy=energy, distance=distance,
+                   env_kwargs=dict(config.get("env_kwargs") or {}))
 
 
-def make_mujoco_env(env_id: str):
-    """`cprl.envs.make_env(env_id)`, refusing ids that are not MuJoCo tasks."""
+def make_mujoco_env(env_id: str, env_kwargs: dict | None = None):
+    """`cprl.envs.make_env(env_id, env_kwargs)`, refusing ids that are not MuJoCo tasks."""
     try:
-        env = make_env(env_id)
+        env = make_env(env_id, env_kwargs)
     except Exception as err:
         raise RenderError(f"cannot make env {env_id!r}: {type(err).__name__}: "
                           f"{one_line(err, 150)}") from err
@@ -232,7 +236,7 @@ def replay(ep: Episode, env=None) -> Replay:
     differs."""
     own = env is None
     if own:
-        env = make_mujoco_env(ep.env_id)
+        env = make_mujoco_env(ep.env_id, ep.env_kwargs)
     try:
         base = env.unwrapped
         model, data = base.model, base.data
@@ -573,7 +577,7 @@ def run(argv: list[str] | None = None) -> int:
     if out.exists() and out.is_dir():
         raise RenderError(f"--out {out}: is a folder")
     ep = load_episode(args.run_dir, args.episode)
-    env = make_mujoco_env(ep.env_id)
+    env = make_mujoco_env(ep.env_id, ep.env_kwargs)
     try:
         rep = replay(ep, env)
         fps = args.fps or min(1.0 / rep.dt, GIF_MAX_FPS)

@@ -274,8 +274,8 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     # near its 1e-6 floor) are slow on x86 and carry no signal here: flush them to zero.
     torch.set_flush_denormal(True)
     device = torch.device(cfg.device)
-    envs = [make_env(cfg.env) for _ in seeds]
-    eval_envs = [make_env(cfg.env) for _ in seeds]
+    envs = [make_env(cfg.env, cfg.env_kwargs) for _ in seeds]
+    eval_envs = [make_env(cfg.env, cfg.env_kwargs) for _ in seeds]
     obs_dim = int(np.prod(envs[0].observation_space.shape))
     act_dim = int(np.prod(envs[0].action_space.shape))
     scale = ActionScale(envs[0].action_space)

@@ -103,3 +103,86 @@ def write_rollout_run(folder: Path, env_id: str, algo: str, seed: int = 0,
 @pytest.fixture
 def rollout_run():
     return write_rollout_run
+
+
+# Every method that saves a policy.pt; test_api.py and test_export.py share their tiny runs.
+POLICY_ALGOS = ("sac", "cprl", "rpc", "vib", "lzsac", "non_infonce", "non_cp")
+TINY_POLICY_RUN = {"env": "Hopper-v5", "steps": 200, "learning_starts": 150, "batch_size": 32,
+                   "eval_every": 200, "eval_episodes": 2, "log_every": 100,
+                   "checkpoint_every": 200, "hidden_size": 32, "threads": 1,
+                   "buffer_size": 500, "tensorboard": False}
+
+
+@pytest.fixture(scope="session")
+def policy_runs(tmp_path_factory) -> dict[str, Path]:
+    """Tiny Hopper-v5 runs (50 updates; episodes of a few dozen steps) of every method, trained
+    through `cprl.train_run`, and the two seeds of a seed-vectorized cprl run ("s4", "s5").
+    Session-scoped: the modules that use it share an xdist group, so it is built once."""
+    from cprl import Config, train_run
+
+    root = tmp_path_factory.mktemp("policies")
+    runs = {}
+    for algo in POLICY_ALGOS:
+        [runs[algo]] = train_run(Config(algo=algo, seed=1, **TINY_POLICY_RUN), root / algo,
+                                 progress=False)
+    group = train_run(Config(algo="cprl", seeds=[4, 5], **TINY_POLICY_RUN), root / "group",
+                      progress=False)
+    runs["s4"], runs["s5"] = group
+    return runs
+
+
+# ----------------------------------------------------------------------------- scheduling
+# On 2 cores the suite takes as long as its busier pytest-xdist worker. Two rules keep the
+# workers even (issue 26):
+# - A module- or session-scoped fixture is built once on every worker that runs a test using
+#   it. Tests sharing such a fixture (one of tests/, not pytest's own) are kept on one worker:
+#   they get an xdist_group named after the fixture, unless they already have a group.
+# - Workers take work units in collection order (`--no-loadscope-reorder` in pyproject), so
+#   the long units go first and the many short tests fill the gaps at the end: the learning
+#   tests (marked slow), then the groups, then the rest in file order.
+
+def _shared_fixture(item: pytest.Item) -> str | None:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for name in info.names_closure:
+        defs = info.name2fixturedefs.get(name)
+        if not defs:
+            continue
+        fixturedef = defs[-1]
+        if fixturedef.scope in ("module", "session") and fixturedef.baseid.startswith("tests"):
+            return f"{fixturedef.baseid or 'tests'}::{name}"
+    return None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            fixture = _shared_fixture(item)
+            if fixture is not None:
+                item.add_marker(pytest.mark.xdist_group(fixture))
+
+    def rank(item: pytest.Item) -> int:
+        if item.get_closest_marker("slow") is not None:
+            return 0
+        return 1 if item.get_closest_marker("xdist_group") is not None else 2
+
+    items.sort(key=rank)  # stable: file order within each rank
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "results"
+
+
+@pytest.fixture(scope="session")
+def shipped_report(tmp_path_factory):
+    """`cprl-report results/ --no-video` on the shipped results, built once per session (under
+    xdist once per worker: the modules that use it share the "shipped" xdist group) and read
+    by test_shipped_results.py, test_shipped_ablations.py, test_shipped_tasks.py and
+    test_report_provenance.py. The gaits are left out: they are tested on real rollouts in
+    test_report_video.py, and rendering every shipped task would cost minutes."""
+    from analysis.cli import main
+
+    out = tmp_path_factory.mktemp("shipped") / "report"
+    assert main([str(SHIPPED), "--out", str(out), "--no-video"]) == 0
+    return out

@@ -292,14 +292,23 @@ def test_mlp_backward_matches_autograd(input_grad, members):
     torch.testing.assert_close(net(x), net.forward_reference(x))
 
 
-def test_no_grad_mlp_path_equals_the_autograd_path():
-    """Acting and the critic target run the MLP under no_grad, without the autograd node."""
+def test_no_grad_mlp_path_agrees_with_the_autograd_path_within_ulps():
+    """Acting and the critic target run the MLP under no_grad, without the autograd node.
+
+    The two paths are different kernels (baddbmm with the bias inside the matmul, against bmm
+    then + bias), and a CPU may round them differently: an AMD EPYC (AVX2) differs in the last
+    bit where a Xeon (AVX-512) does not. So what must hold everywhere is agreement within a few
+    float64 ulps of the output's scale. Bit equality is needed only where one path is run twice
+    (cprl-eval against the run's own evaluation: tests/test_eval_cli.py)."""
     net = _mlp_pair(members=2)
     x = torch.randn(2, 9, 7, dtype=torch.float64)
     with torch.no_grad():
         acting = net(x)
+        reference = net.forward_reference(x)
     assert not acting.requires_grad
-    torch.testing.assert_close(acting, net.forward_reference(x), rtol=0, atol=0)
+    ulp = torch.finfo(torch.float64).eps
+    torch.testing.assert_close(acting, reference, rtol=4 * ulp,
+                               atol=4 * ulp * reference.abs().max().item())
 
 
 def test_acting_draws_the_action_that_sample_draws():

@@ -600,13 +600,21 @@ def test_train_csv_fills_exactly_the_columns_that_apply(tmp_path, name):
 
 # ----- learning (slow) -----
 
+# 64 units, not SPEC's 256: the claim is that each method's terms let it learn, and a 4x
+# narrower network learns InvertedPendulum about as fast (first return >= 900 on a 2-core
+# EPYC, seed 0, at 64 / 256 units: sac 9k/9k, cprl 12k/13k, rpc 12k/12k, vib 12k/10k,
+# lzsac 15k/10k, non_infonce 12k/12k, non_cp 12k/10k) for about half the time. SPEC's sizes
+# learn in the quickstart and the shipped sweeps (docs/performance.md, Test suite time).
+LEARN_HIDDEN = 64
+
+
 @pytest.mark.slow
 # sac and cprl are held to the stricter 15k-step budget in tests/test_train.py.
 @pytest.mark.parametrize("name", [n for n in NAMES if n not in ("sac", "cprl")])
 def test_learns_inverted_pendulum_within_20k_steps(tmp_path, name):
     cfg = make_config(name, "InvertedPendulum-v5", 0, 20_000,
                       {"learning_starts": 1000, "eval_every": 2000, "eval_episodes": 5,
-                       "checkpoint_every": 10**9, "threads": 1})
+                       "checkpoint_every": 10**9, "threads": 1, "hidden_size": LEARN_HIDDEN})
     returns = []
 
     def on_eval(rows):

@@ -19,7 +19,8 @@ from cprl.config import (
 )
 
 # What the trainer wrote to config.json before the schema was a pydantic model (this exact
-# call, on the previous commit): keys, order and values must stay.
+# call, on the previous commit): keys, order and values must stay. One key was added since:
+# env_kwargs (issue 28), after seeds.
 OLD_CONFIG_JSON = """{
   "algo": "rpc",
   "env": "Pendulum-v1",
@@ -29,6 +30,7 @@ OLD_CONFIG_JSON = """{
     3,
     4
   ],
+  "env_kwargs": {},
   "learning_starts": 10000,
   "batch_size": 256,
   "buffer_size": 1000000,
@@ -79,7 +81,7 @@ def test_config_is_one_pydantic_model_with_every_key():
     assert issubclass(Config, BaseModel)
     assert KEYS == tuple(Config.model_fields) and KEYS[:4] == RUN_KEYS
     assert set(FIELD_TYPES.values()) == {"int", "float", "float | None", "bool", "bool | auto",
-                                         "str", "list[int]"}
+                                         "str", "list[int]", "dict"}
 
 
 def test_config_json_keeps_its_keys_and_values():
@@ -91,7 +93,7 @@ def test_config_json_keeps_its_keys_and_values():
 
 
 @pytest.mark.parametrize("key, default", [("lz_bonus", "saved"), ("tensorboard", True),
-                                          ("fused_update", "auto")])
+                                          ("fused_update", "auto"), ("env_kwargs", {})])
 def test_old_config_json_without_a_newer_key_loads_with_its_default(key, default):
     data = json.loads(OLD_CONFIG_JSON)
     del data[key]

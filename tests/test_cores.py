@@ -102,8 +102,10 @@ def _threads_seen(tmp_path, monkeypatch, **overrides):
 
     before = torch.get_num_threads()
     try:
+        # Ten updates only: the monkeypatched 4 cores are 4 threads on what may be a 2-core
+        # machine, where each oversubscribed update costs ~0.2 s (125 s for 500 on an EPYC).
         cfg = make_config("sac", "InvertedPendulum-v5", seed=0, steps=600,
-                          overrides={"learning_starts": 100, "batch_size": 32, "eval_every": 300,
+                          overrides={"learning_starts": 590, "batch_size": 32, "eval_every": 300,
                                      "eval_episodes": 1, "log_every": 100, "hidden_size": 16,
                                      "checkpoint_every": 600, **overrides})
         train(cfg, tmp_path / "run", on_eval=on_eval, progress=False)

@@ -1,12 +1,14 @@
 """`cprl/` is layered and has no import circle.
 
-Bottom-up (README, *Layout*):
+Bottom-up (docs/layout.md):
 
 1. the config schema, the error type, networks, optim, rng, envs, metrics, buffer, logger;
 2. the agents;
 3. the registry and the saved policy (policy.pt);
 4. the training loop;
-5. the CLIs and the sweep package.
+5. the CLIs, the sweep package and the Python API (`cprl.api`, `cprl.export`);
+6. the package itself (`cprl/__init__`): its lazy attributes (`cprl.load_policy`, ...) come
+   from every layer, and nothing in `cprl` imports it (the version lives in `cprl.version`).
 
 A module may import its own layer or one below it, never one above: not at module level, not
 inside a function, not under `TYPE_CHECKING`. Every `import` / `from ... import` node of every
@@ -23,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Module -> layer; "pkg.*" covers every module below pkg. A new module needs an entry.
 LAYERS = {
-    "cprl": 1,  # the package itself (__init__: the version)
+    "cprl": 6,  # the package itself: the public face (lazy attributes from every layer)
+    "cprl.version": 1,
     "cprl.errors": 1,
     "cprl.config": 1,
     "cprl.networks": 1,
@@ -44,6 +47,8 @@ LAYERS = {
     "cprl.cli": 5,
     "cprl.render": 5,
     "cprl.evaluate": 5,
+    "cprl.api": 5,
+    "cprl.export": 5,
     "cprl.sweep": 5,
     "cprl.sweep.*": 5,
 }

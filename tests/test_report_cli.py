@@ -49,6 +49,11 @@ def synthetic(tmp_path_factory):
                       seed, STEPS, I_n=i_n)
         for algo in ("non_infonce", "non_cp"):
             write_run(root / "ablation" / f"{algo}_s{seed}", algo, "Walker2d-v5", seed, STEPS)
+        # the reference in a sweep of its own, and a 2000-step sweep of another protocol
+        write_run(root / "refs" / f"sb3_sac_Hopper-v5_s{seed}", "sb3_sac", "Hopper-v5", seed,
+                  STEPS)
+        write_run(root / "micro" / f"cprl_Hopper-v5_s{seed}", "cprl", "Hopper-v5", seed, 2000,
+                  eval_every=1000)
     code = cli.main([str(root), "--strict", "--bootstrap-reps", "2000"])
     assert code == 0
     return root, root / "report"
@@ -130,15 +135,65 @@ def test_html_is_self_contained(synthetic):
     assert all(s.startswith("data:image/png;base64,") for s in srcs)
     for kind in TABLE_KINDS:
         assert f'data-table="{kind}"' in page
-    assert 'id="seeds-per-cell"' in page and "Runs found: <b>20</b>" in page
+    assert 'id="seeds-per-cell"' in page and "Runs found: <b>24</b>" in page
 
 
 def test_data_files(synthetic):
     _, report = synthetic
     runs = pd.read_csv(report / "data" / "runs.csv")
-    assert len(runs) == 20 and set(runs["status"]) == {"complete"}
+    assert len(runs) == 24 and set(runs["status"]) == {"complete"}
     evals = pd.read_csv(report / "data" / "evals.csv")
     assert {"sweep", "algo", "env", "seed", "grid", "step", "return_mean"} <= set(evals.columns)
+
+
+def test_across_sweep_tables_figures_and_aggregate(synthetic):
+    """One Table D2 across the sweeps of one protocol (main, ablation, refs), never the
+    2000-step sweep, each cell from one sweep; the other tables and figures likewise."""
+    _, report = synthetic
+    tables, figures = report / "tables", report / "figures"
+    for kind in ("table_d2_return", "table_d2_iqm", "table_learn", "table_d3_cot",
+                 "table_d5_bz2", "table_d5_bz2_per_step", "table_periodicity"):
+        for ext in ("md", "csv", "tex"):
+            assert (tables / f"{kind}_all_sweeps.{ext}").is_file(), (kind, ext)
+    for stem in ("fig_d2_learning_curves_all_sweeps", "fig_d3_cot_all_sweeps",
+                 "fig_d5_bz2_all_sweeps", "fig_d4_actions_all_sweeps_Hopper-v5",
+                 "fig_d4_actions_all_sweeps_Walker2d-v5"):
+        assert (figures / f"{stem}.png").is_file() and (figures / f"{stem}.pdf").is_file()
+    d2 = pd.read_csv(tables / "table_d2_return_all_sweeps.csv")
+    assert set(d2["sweep"]) == {"all sweeps"}
+    used = d2[d2["n"] > 0]
+    assert set(used["source_sweep"]) == {"main", "refs"}  # never micro
+    assert used["n"].eq(2).all()  # one sweep's seeds per cell, never pooled
+    # CPRL on Walker2d-v5 is in main and in ablation (at I_n = -5): both have 2 seeds, main
+    # holds more of the table's cells, so main's is used and ablation's listed as not used
+    cprl = used[(used["algo"] == "cprl") & (used["env"] == "Walker2d-v5")].iloc[0]
+    per_sweep = pd.read_csv(tables / "table_d2_return.csv")
+    mine = per_sweep[(per_sweep["sweep"] == "main") & (per_sweep["algo"] == "cprl")
+                     & (per_sweep["env"] == "Walker2d-v5")].iloc[0]
+    assert (cprl["source_sweep"], cprl["mean"]) == ("main", pytest.approx(mine["mean"]))
+    assert "non_cp" not in set(d2["algo"])  # Fig. D6's ablations stay in their sweep
+    md = (tables / "table_d2_return_all_sweeps.md").read_text()
+    assert ("| Method | Walker2d-v5 | Swimmer-v5 | Hopper-v5 | Ant-v5 | HalfCheetah-v5 | "
+            "Humanoid-v5 |") in md
+    assert "Sources: Walker2d-v5: main (CPRL, RPC, SAC) | Hopper-v5: main (CPRL, RPC, " \
+           "SAC); refs (SB3 SAC (reference))" in md
+    assert "no runs yet for any method on Swimmer-v5, Ant-v5, HalfCheetah-v5, Humanoid-v5" in md
+    provenance = (tables / "provenance.md").read_text()
+    assert "## Across sweeps: the source of each cell" in provenance
+    assert "sweep micro: 1 cell(s) on Hopper-v5 of another protocol (2,000 steps" in provenance
+    assert "Not used: CPRL on Walker2d-v5 (sweep ablation at I_n=-5.0), n=2" in provenance
+    sources = pd.read_csv(tables / "sources_all_sweeps.csv")
+    assert len(sources) == len(used) and set(sources["source_sweep"]) == {"main", "refs"}
+    agg = pd.read_csv(tables / "aggregate.csv")
+    assert set(agg["section"]) == {"normalized", "claims"}
+    # the synthetic episodes have 60 steps, under periodicity's 64: no periodicity claim
+    assert not agg["claim"].fillna("").str.contains("periodic").any()
+    # SB3 SAC only on Hopper-v5: the normalized rows say Walker2d-v5 could not be normalized
+    norm = agg[(agg["section"] == "normalized") & (agg["method"] == "cprl")].iloc[0]
+    assert norm["tasks"] == "Hopper-v5" and "Walker2d-v5: no SB3 SAC runs" in norm["missing"]
+    html = (report / "report.html").read_text()
+    assert 'id="aggregate"' in html and 'id="sources"' in html
+    assert 'data-table="table_d2_return_all_sweeps"' in html
 
 
 # ----------------------------------------------------------------------------- damaged input
@@ -308,15 +363,21 @@ TINY = ["--env", "Pendulum-v1", "--steps", "400", "--set", "learning_starts=100"
         "--set", "batch_size=32", "--quiet"]
 
 
-@pytest.mark.skipif(shutil.which("cprl-train") is None,
-                    reason="cprl-train is not on PATH (install the package: pip install -e .)")
+# The console script of the interpreter running the tests (a stale one earlier on PATH, e.g.
+# from another Python's old install, would import no cprl).
+CPRL_TRAIN = (shutil.which("cprl-train", path=str(Path(sys.executable).parent))
+              or shutil.which("cprl-train"))
+
+
+@pytest.mark.skipif(CPRL_TRAIN is None,
+                    reason="cprl-train is not installed (install the package: pip install -e .)")
 def test_report_from_real_tiny_runs(tmp_path):
     root = tmp_path / "results" / "tiny"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     jobs = [
-        ["cprl-train", "--algo", "sac", "--seed", "0", "--out", str(root / "sac"),
+        [CPRL_TRAIN, "--algo", "sac", "--seed", "0", "--out", str(root / "sac"),
          "--set", "seeds=0,1", *TINY],  # two seeds in one process: sac/s0, sac/s1
-        ["cprl-train", "--algo", "cprl", "--seed", "0", "--out", str(root / "cprl_s0"), *TINY],
+        [CPRL_TRAIN, "--algo", "cprl", "--seed", "0", "--out", str(root / "cprl_s0"), *TINY],
     ]
     procs = [subprocess.Popen(j, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True) for j in jobs]

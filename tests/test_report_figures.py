@@ -79,7 +79,8 @@ def test_d4_actuator_choice_and_bad_indices(tmp_path):
     made = figs.fig_d4(results, tmp_path / "out",
                        figs.FigureOptions(d4_actuators=(2, 7), d4_steps=30))
     (figure,) = made.figures
-    assert "actuators 2 over the first 30 control steps" in figure.caption
+    assert "actuators 2 (chosen with --d4-actuators) over the first 30 control steps" \
+        in figure.caption
     assert any("actuator index(es) [7] out of range (action dim 3)" in n for n in made.notes)
     none = figs.fig_d4(results, tmp_path / "out2", figs.FigureOptions(d4_actuators=(9,)))
     assert not none.figures

@@ -215,19 +215,18 @@ def test_compare_note_counts_each_run_once_per_value_and_ignores_unknowns(tmp_pa
 
 # ----- the shipped results -----
 
-def test_shipped_repro_report_names_both_commits(tmp_path):
-    out = tmp_path / "report"
-    assert cli.main([str(REPRO), "--out", str(out), "--no-video", "--bootstrap-reps",
-                     "200"]) == 0
-    md = (out / "tables" / "provenance.md").read_text()
+@pytest.mark.xdist_group("shipped")
+def test_shipped_repro_report_names_both_commits(shipped_report):
+    out = shipped_report  # cprl-report results/ (conftest.py), built once per session
+    md = _sections((out / "tables" / "provenance.md").read_text())["repro"]
     assert "17b1914" in md and "bf6b40f" in md and "afterwards" in md
     assert prov.NO_FILE not in md and prov.UNREADABLE not in md
-    rows = _rows(out / "tables" / "provenance.csv")
+    rows = [r for r in _rows(out / "tables" / "provenance.csv") if r["sweep"] == "repro"]
     n_runs = len(list(REPRO.glob("*/config.json")))
     assert sum(int(r["runs"]) for r in rows) == n_runs
     sb3 = sum(int(r["runs"]) for r in rows if r["code"].startswith("bf6b40f"))
     assert sb3 == sum(json.loads(p.read_text())["algo"] == "sb3_sac"
                       for p in REPRO.glob("*/config.json"))
-    d2 = (out / "tables" / "table_d2_return.md").read_text()
+    d2 = _sections((out / "tables" / "table_d2_return.md").read_text())["repro"]
     note = [line for line in d2.splitlines() if "code commits" in line]
     assert len(note) == 1 and "17b1914" in note[0] and "bf6b40f" in note[0]

@@ -115,3 +115,43 @@ def test_train_csv_time_integrates_each_log_interval_at_its_rate(tmp_path):
     seconds = refresh.logged_training_seconds(run)
     assert seconds == 1000 / 10 + 1000 / 20 + 38000 / 19 + 1000 / 4
     assert refresh.logged_training_seconds(tmp_path / "none") is None
+
+
+def test_a_figure_to_come_and_the_coverage_of_the_across_sweep_table(tmp_path):
+    report = make_report(tmp_path)
+    (report / "tables" / "sources_all_sweeps.csv").write_text(
+        "task,algo,method,source_sweep,source_grid,n_used,seeds,run_ids\n"
+        "Hopper-v5,cprl,CPRL,repro,,3,0 1 2,a b c\n"
+        "Walker2d-v5,sac,SAC,repro_ablations,,3,0 1 2,d e f\n")
+    doc = tmp_path / "results.md"
+    doc.write_text("<!-- figure: f.png Curves -->\nstale\n<!-- /figure -->\n"
+                   "<!-- figure: d4_Humanoid.png Fig. D4 -->\nstale\n<!-- /figure -->\n"
+                   "<!-- coverage -->\nstale\n<!-- /coverage -->\n")
+    assert refresh.main([str(report), "--sweep", str(tmp_path / "none"), "--doc",
+                         str(doc)]) == 0
+    text = doc.read_text()
+    assert "![Curves](figures/f.png)" in text  # drawn: linked and copied
+    assert (tmp_path / "figures" / "f.png").exists()
+    assert "_Not drawn yet: the report has no `figures/d4_Humanoid.png`" in text
+    assert "| Hopper-v5 | repro (3) | not yet |" in text
+    assert "| Walker2d-v5 | not yet | not yet | not yet | not yet | repro_ablations (3) |" in text
+    assert "No runs yet: Swimmer-v5, Ant-v5, HalfCheetah-v5, Humanoid-v5." in text
+    assert "stale" not in text
+    assert refresh.main([str(report), "--sweep", str(tmp_path / "none"), "--doc",
+                         str(doc)]) == 0
+    assert doc.read_text() == text  # a second refresh changes nothing
+
+
+def test_one_sweep_of_provenance_md_leaves_the_across_sweep_section_out(tmp_path):
+    report = make_report(tmp_path)
+    (report / "tables" / "p.md").write_text(
+        "# Provenance\n\n## Sweep `a`\n\n| runs |\n| --- |\n| 3 |\n\n"
+        "## Across sweeps: the source of each cell\n\n| Method | Hopper-v5 |\n")
+    doc = tmp_path / "results.md"
+    doc.write_text("<!-- report: tables/p.md sweep=a -->\nstale\n<!-- /report -->\n"
+                   "<!-- report: tables/p.md -->\nstale\n<!-- /report -->\n")
+    assert refresh.main([str(report), "--sweep", str(tmp_path / "none"), "--doc",
+                         str(doc)]) == 0
+    one, whole = doc.read_text().split("<!-- /report -->")[:2]
+    assert "| 3 |" in one and "Across sweeps" not in one
+    assert "**Across sweeps: the source of each cell**" in whole and "| 3 |" in whole

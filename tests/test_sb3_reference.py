@@ -31,6 +31,7 @@ def test_sb3_runs_are_written_and_evaluated_like_ours(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["sb3_sac_Hopper-v5_s3"]  # no .partial
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] == "sb3_sac" and config["reference"] is True
+    assert config["env_kwargs"] == {}  # --env-kwargs, as our runs' env_kwargs
     assert config["sb3"]["net_arch"] == [256, 256] and config["sb3_version"]
     assert config["target_entropy"] == -3.0  # -dim(A) of Hopper
     lines = (run / "eval.csv").read_text().splitlines()

@@ -2,6 +2,9 @@
 shipped trial passes the sweep check and has provenance, `cprl-report` keeps its grid points
 apart and draws Fig. D6 and D7 from them, and every claims row of those figures has the verdict
 that an independent computation from eval.csv gives.
+
+The report is `cprl-report results/ --no-video`, built once per session (conftest.py's
+`shipped_report`); its rows of this sweep are those with sweep `repro_ablations`.
 """
 
 from __future__ import annotations
@@ -14,9 +17,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.cli import main as report_main
-from analysis.style import display_name
 from cprl.sweep import check, spec
+
+pytestmark = pytest.mark.xdist_group("shipped")
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "results" / "repro_ablations"
@@ -65,12 +68,10 @@ def interval(stat, groups) -> tuple[float, float]:
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(shipped_report):
     if not finished_trials():
         pytest.fail("results/repro_ablations ships no finished trial")
-    out = tmp_path_factory.mktemp("ablations") / "report"
-    assert report_main([str(SHIPPED), "--out", str(out), "--no-video"]) == 0
-    return out
+    return shipped_report
 
 
 def test_shipped_trials_are_whole_have_provenance_and_pass_the_check():
@@ -90,13 +91,13 @@ def test_shipped_trials_are_whole_have_provenance_and_pass_the_check():
 
 
 def test_table_d2_keeps_every_shipped_grid_point_apart(report):
-    table = (report / "tables" / "table_d2_return.md").read_text()
+    table = pd.read_csv(report / "tables" / "table_d2_return.csv")
+    table = table[table["sweep"] == "repro_ablations"].fillna({"grid": ""})
     for name in finished_trials():
         t = TRIALS[name]
-        cell = [line for line in table.splitlines()
-                if line.startswith(f"| {display_name(t.algo)}")
-                and all(f"{k}={v}" in line for k, v in shown(t).items())]
-        assert cell and "(n=3)" in cell[0], (name, table)
+        want = ",".join(f"{k}={v}" for k, v in sorted(shown(t).items()))
+        cell = table[(table["algo"] == t.algo) & (table["grid"] == want)]
+        assert len(cell) == 1 and cell["n"].item() == 3, (name, want)
 
 
 def test_fig_d6_and_d7_are_drawn_from_the_shipped_runs(report):
@@ -112,7 +113,8 @@ def test_fig_d6_and_d7_are_drawn_from_the_shipped_runs(report):
 
 
 def _claims(report) -> pd.DataFrame:
-    return pd.read_csv(report / "tables" / "claims.csv")
+    claims = pd.read_csv(report / "tables" / "claims.csv")
+    return claims[claims["sweep"] == "repro_ablations"]
 
 
 def test_d6_claim_rows_match_eval_csv(report):
@@ -192,7 +194,8 @@ def test_our_sac_against_sb3_on_walker2d_matches_eval_csv(report):
     theirs = np.array([last_three(f"{REFERENCE}_Walker2d-v5_s{s}") for s in SWEEP.seeds
                        if (SHIPPED / f"{REFERENCE}_Walker2d-v5_s{s}" / "eval.csv").exists()])
     rows = pd.read_csv(report / "tables" / "reference.csv")
-    rows = rows[(rows["task"] == "Walker2d-v5") & (rows["ours"] == "sac")]
+    rows = rows[(rows["sweep"] == "repro_ablations") & (rows["task"] == "Walker2d-v5")
+                & (rows["ours"] == "sac")]
     if not ("sac_Walker2d-v5_s0+1+2" in finished_trials() and theirs.size):
         assert rows.empty
         return

@@ -129,6 +129,15 @@ BAD = [
         {"algos": ["cprl"], "grid": {"I_n": [-5.0]}}]), "parts", "same folder name"),
     ("parts-with-search", with_(algos=None, grid=None, parts=[{"algos": ["cprl"]}],
                                 search=SEARCH), "parts", "search"),
+    ("parts-env-missing", with_(algos=None, grid=None, envs=None, parts=[
+        {"algos": ["sac"], "envs": ["Hopper-v5"]}, {"algos": ["cprl"]}]),
+     "parts[1].envs", "required"),
+    ("parts-unknown-env", with_(algos=None, grid=None, parts=[
+        {"algos": ["sac"], "envs": ["Hopper-v5", "Hoper-v5"]}]), "parts[0].envs[1]", "Hoper"),
+    ("parts-duplicate-env", with_(algos=None, grid=None, parts=[
+        {"algos": ["sac"], "envs": ["Hopper-v5", "Hopper-v5"]}]), "parts[0].envs[1]",
+     "duplicate"),
+    ("no-envs", with_(envs=None), "envs", "required"),
 ]
 
 
@@ -340,6 +349,44 @@ def test_parts_expand_block_by_block_in_file_order(tmp_path):
     # a sweep.json written from it validates again to the same trials (resume reads it back)
     again = spec.validate({k: v for k, v in data.items()}, cwd=tmp_path)
     assert [t.name for t in again.trials()] == names
+
+
+def test_a_part_may_name_its_own_envs(tmp_path):
+    data = with_(algos=None, grid=None, envs=None, seeds=[0], parts=[
+        {"algos": ["sac", "rpc"], "envs": ["Walker2d-v5"]},
+        {"algos": ["cprl"], "envs": ["Swimmer-v5", "Walker2d-v5"]}])
+    sweep = spec.validate(data, cwd=tmp_path)
+    assert [(t.algo, t.env) for t in sweep.trials()] == [
+        ("sac", "Walker2d-v5"), ("rpc", "Walker2d-v5"),
+        ("cprl", "Swimmer-v5"), ("cprl", "Walker2d-v5")]
+    assert sweep.envs == ["Walker2d-v5", "Swimmer-v5"]  # in order of first use
+    # sweep.json records each part's envs
+    assert [p["envs"] for p in sweep.summary_dict()["parts"]] == [
+        ["Walker2d-v5"], ["Swimmer-v5", "Walker2d-v5"]]
+    # a part without envs takes the sweep's
+    mixed = spec.validate(with_(algos=None, grid=None, seeds=[0], parts=[
+        {"algos": ["sac"]}, {"algos": ["cprl"], "envs": ["Hopper-v5"]}]), cwd=tmp_path)
+    assert [(t.algo, t.env) for t in mixed.trials()] == [("sac", "Walker2d-v5"),
+                                                         ("cprl", "Hopper-v5")]
+
+
+def test_repro_tasks_is_the_issue_27_trial_table(tmp_path):
+    sweep = spec.load(REPO / "sweeps" / "repro_tasks.yaml", cwd=tmp_path)
+    five = ("cprl", "rpc", "sac", "lzsac", "vib")
+    expected = [(a, "Walker2d-v5") for a in ("lzsac", "rpc", "vib")]
+    for env in ("Humanoid-v5", "Ant-v5", "Swimmer-v5"):  # the order they run in
+        expected += [(a, env) for a in five]
+    trials = sweep.trials()
+    assert [(t.algo, t.env) for t in trials] == expected and len(trials) == 18
+    assert all(t.seeds == [0, 1, 2] and t.grid == {} for t in trials)
+    # Walker2d's cprl and sac come from repro_ablations, never run twice
+    assert not {("cprl", "Walker2d-v5"), ("sac", "Walker2d-v5")} & set(expected)
+    repro = spec.load(REPO / "sweeps" / "repro.yaml", cwd=tmp_path)
+    # repro's protocol; only the checkpoint interval differs (it changes no result)
+    assert sweep.config == {**repro.config, "checkpoint_every": 10_000}
+    assert (sweep.seeds, sweep.steps, sweep.cpu, sweep.gpu, sweep.max_failures,
+            sweep.vectorize_seeds) == (repro.seeds, repro.steps, repro.cpu, repro.gpu,
+                                       repro.max_failures, repro.vectorize_seeds)
 
 
 def test_repro_ablations_is_the_issue_18_trial_table(tmp_path):

@@ -238,7 +238,7 @@ def test_sb3_reference_run_writes_the_same_events(tmp_path):
     ref = _sb3_reference()
     run = tmp_path / "sb3"
     args = SimpleNamespace(learning_starts=100, eval_every=100, eval_episodes=2, log_every=50,
-                           threads=1, tensorboard=True)
+                           threads=1, tensorboard=True, env_kwargs={})
     ref.train_one(ENV, 0, 200, run, args)
     events = assert_events_match_csvs(run)
     assert {"eval/return_mean", "train/critic_loss", "train/entropy_coef"} <= set(events)

@@ -336,10 +336,11 @@ def test_vectorized_run_writes_one_folder_per_seed(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "cprl"])
+# 64 units as in test_baselines.py's learning test (LEARN_HIDDEN: why).
 def test_learns_inverted_pendulum_within_15k_steps(tmp_path, algo):
     cfg = make_config(algo, "InvertedPendulum-v5", 0, 15_000,
                       {"learning_starts": 1000, "eval_every": 1000, "eval_episodes": 5,
-                       "checkpoint_every": 15_000, "threads": 1})
+                       "checkpoint_every": 15_000, "threads": 1, "hidden_size": 64})
     best = []
 
     def on_eval(rows):

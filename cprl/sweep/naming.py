@@ -33,6 +33,8 @@ def format_value(value: Any, digits: int | None = None) -> str:
         return "none"
     if isinstance(value, float):
         return repr(value) if digits is None else f"{value:.{digits}g}"
+    if isinstance(value, dict):  # env_kwargs: {"ctrl_cost_weight": 0.0} -> ctrl_cost_weight=0.0
+        return "+".join(f"{k}={format_value(v, digits)}" for k, v in value.items()) or "none"
     return str(value)
 
 

@@ -427,9 +427,9 @@ def dry_run_table(sweep: Sweep) -> str:
             state = f"{st.status} (step {st.steps:,})"
         lines.append(f"{i:>4}  {t.name:<{width}}  {','.join(map(str, t.seeds)):<10}  {state}")
     runs = sum(len(t.seeds) for t in trials)
-    shape = " + ".join(f"{len(algos)} algos x {len(sweep.envs)} envs x "
+    shape = " + ".join(f"{len(algos)} algos x {len(envs)} envs x "
                        f"{len(sweep.grid_points(grid))} grid points"
-                       for algos, grid in sweep.blocks())
+                       for algos, grid, envs in sweep.blocks())
     lines.append(f"{len(trials)} trials ({shape}; x {len(sweep.seed_groups())} seed "
                  f"groups), {runs} runs, {runs * sweep.steps:,} env steps in all")
     return "\n".join(lines)

@@ -129,13 +129,14 @@ class SearchModel(_Strict):
 class PartModel(_Strict):
     algos: list[str]
     grid: dict[str, list[Any]] = {}
+    envs: list[str] | None = None  # this part's tasks; default: the sweep's `envs`
 
 
 class SweepModel(_Strict):
     name: str
     algos: list[str] | None = None
     parts: list[PartModel] | None = None
-    envs: list[str]
+    envs: list[str] | None = None  # required unless every part names its own
     seeds: list[IntLike]
     steps: IntLike
     config: dict[str, Any] = {}
@@ -314,8 +315,10 @@ class Sweep:
     vectorize_seeds: int
     max_failures: int
     search: SearchSpec | None
-    # (algos, grid) blocks; a sweep without `parts` is the one block (algos, grid).
-    parts: list[tuple[list[str], dict[str, list[Any]]]] = field(default_factory=list)
+    # (algos, grid, envs) blocks; a sweep without `parts` is the one block
+    # (algos, grid, envs). `envs` above is every block's tasks, in order of first use.
+    parts: list[tuple[list[str], dict[str, list[Any]], list[str]]] = field(
+        default_factory=list)
     path: Path | None = None
     text: str = ""
     abbrev: dict[str, str] = field(default_factory=dict)
@@ -343,8 +346,8 @@ class Sweep:
         k = self.vectorize_seeds
         return [self.seeds[i:i + k] for i in range(0, len(self.seeds), k)]
 
-    def blocks(self) -> list[tuple[list[str], dict[str, list[Any]]]]:
-        return self.parts or [(self.algos, self.grid)]
+    def blocks(self) -> list[tuple[list[str], dict[str, list[Any]], list[str]]]:
+        return self.parts or [(self.algos, self.grid, self.envs)]
 
     def grid_points(self, grid: dict[str, list[Any]] | None = None) -> list[dict[str, Any]]:
         grid = self.grid if grid is None else grid
@@ -358,8 +361,8 @@ class Sweep:
         if self.search is not None:
             return []
         out = []
-        for algos, grid in self.blocks():
-            for algo, env in itertools.product(algos, self.envs):
+        for algos, grid, envs in self.blocks():
+            for algo, env in itertools.product(algos, envs):
                 for point in self.grid_points(grid):
                     for group in self.seed_groups():
                         name, runs = naming.trial_names(algo, env, group, point, self.abbrev)
@@ -379,7 +382,9 @@ class Sweep:
                 "resources": {"cpu": self.cpu, "gpu": self.gpu},
                 "storage": str(self.storage), "vectorize_seeds": self.vectorize_seeds,
                 "max_failures": self.max_failures, "search": search,
-                **({"parts": [{"algos": a, "grid": g} for a, g in self.parts]}
+                **({"parts": [{"algos": a, "grid": g,
+                                **({"envs": e} if e != self.envs else {})}
+                               for a, g, e in self.parts]}
                    if self.parts else {})}
 
 
@@ -422,19 +427,32 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
             raise SweepError("parts", "cannot be combined with `search`")
         if not model.parts:
             raise SweepError("parts", "must list at least one part")
-        blocks = [(f"parts[{i}].", part.algos, part.grid) for i, part in enumerate(model.parts)]
+        for i, part in enumerate(model.parts):
+            if part.envs is None and model.envs is None:
+                raise SweepError(f"parts[{i}].envs", "required field is missing (give `envs` "
+                                                     "in this part or for the whole sweep)")
+        blocks = [(f"parts[{i}].", part.algos, part.grid,
+                   part.envs if part.envs is not None else model.envs)
+                  for i, part in enumerate(model.parts)]
     elif model.algos is None:
         raise SweepError("algos", "required field is missing (or give `parts`)")
+    elif model.envs is None:
+        raise SweepError("envs", "required field is missing")
     else:
-        blocks = [("", model.algos, model.grid)]
-    all_algos = list(dict.fromkeys(a for _, algos, _ in blocks for a in algos))
+        blocks = [("", model.algos, model.grid, model.envs)]
+    all_algos = list(dict.fromkeys(a for _, algos, _, _ in blocks for a in algos))
+    all_envs = list(dict.fromkeys(e for *_, envs in blocks for e in envs))
+    env_lists = [(f"{prefix}envs", envs) for prefix, _, _, envs in blocks
+                 if envs is not model.envs]
+    if model.envs is not None:
+        env_lists.insert(0, ("envs", model.envs))
 
     if not _NAME.match(model.name) or model.name in (".", ".."):
         raise SweepError("name", f"must be 1-100 characters of A-Z a-z 0-9 . _ + - starting "
                                  f"with a letter or digit (it names a folder), got "
                                  f"{model.name!r}")
-    lists = [(f"{prefix}algos", algos) for prefix, algos, _ in blocks]
-    for field_name, values in [*lists, ("envs", model.envs), ("seeds", model.seeds)]:
+    lists = [(f"{prefix}algos", algos) for prefix, algos, _, _ in blocks]
+    for field_name, values in [*lists, *env_lists, ("seeds", model.seeds)]:
         if not values:
             raise SweepError(field_name, "must list at least one value")
         for i, value in enumerate(values):
@@ -445,11 +463,12 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
             if algo not in registry.ALGOS:
                 raise SweepError(f"{field_name}[{i}]", f"unknown algorithm {algo!r}; known: "
                                                        f"{', '.join(registry.ALGOS)}")
-    for i, env in enumerate(model.envs):
-        try:
-            check_env_id(env)
-        except ConfigError as err:
-            raise SweepError(f"envs[{i}]", _message(err, "env")) from None
+    for field_name, envs in env_lists:
+        for i, env in enumerate(envs):
+            try:
+                check_env_id(env)
+            except ConfigError as err:
+                raise SweepError(f"{field_name}[{i}]", _message(err, "env")) from None
     for i, seed in enumerate(model.seeds):
         if seed < 0:
             raise SweepError(f"seeds[{i}]", f"must be >= 0, got {seed}")
@@ -475,7 +494,7 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         except ConfigError as err:
             raise SweepError(where, _message(err, key)) from None
         try:  # the value on its own; cross-field errors wait for the full trial check
-            _make(all_algos[0], model.envs[0], model.seeds[0], model.steps,
+            _make(all_algos[0], all_envs[0], model.seeds[0], model.steps,
                   {**base, key: value}, cluster)
         except ConfigError as err:
             if err.field == key:
@@ -487,8 +506,8 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
         _check_key(f"config.{key}", key)
         config[key] = check_value(f"config.{key}", key, value, {})
 
-    parts: list[tuple[list[str], dict[str, list[Any]]]] = []
-    for prefix, algos, raw_grid in blocks:
+    parts: list[tuple[list[str], dict[str, list[Any]], list[str]]] = []
+    for prefix, algos, raw_grid, envs in blocks:
         grid: dict[str, list[Any]] = {}
         for key, values in raw_grid.items():
             where = f"{prefix}grid.{key}"
@@ -505,9 +524,10 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
                     raise SweepError(f"{where}[{i}]", f"duplicate value {value!r}")
                 coerced.append(value)
             grid[key] = coerced
-        parts.append((list(algos), grid))
+        parts.append((list(algos), grid, list(envs)))
+    _check_env_kwargs(config, blocks, parts)
     grid = parts[0][1] if model.parts is None else {}
-    grid_keys = list(dict.fromkeys(k for _, g in parts for k in g))
+    grid_keys = list(dict.fromkeys(k for _, g, _ in parts for k in g))
 
     search = None
     if model.search is not None:
@@ -515,7 +535,7 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
 
     storage = Path(model.storage).expanduser()
     storage = ((cwd or Path.cwd()) / storage) if not storage.is_absolute() else storage
-    sweep = Sweep(name=model.name, algos=all_algos, envs=list(model.envs),
+    sweep = Sweep(name=model.name, algos=all_algos, envs=all_envs,
                   seeds=list(model.seeds), steps=model.steps, config=config, grid=grid,
                   cpu=float(model.resources.cpu), gpu=float(model.resources.gpu),
                   storage=Path(storage).resolve(), vectorize_seeds=model.vectorize_seeds,
@@ -555,6 +575,30 @@ def validate(data: Any, cwd: Path | None = None, cluster: bool = False) -> Sweep
                         raise SweepError("search.space", f"the corner {corner} gives: {err}"
                                          ) from None
     return sweep
+
+
+def _check_env_kwargs(config: dict[str, Any], blocks: list, parts: list) -> None:
+    """`gym.make(env, **env_kwargs)` for each distinct pair a trial will make, so that a keyword
+    the env does not take is answered at load time, naming the field that set it."""
+    from cprl.envs import check_env_kwargs
+
+    checked: set[tuple[str, str]] = set()
+    for (prefix, _, _, envs), (_, grid, _) in zip(blocks, parts, strict=True):
+        if "env_kwargs" in grid:
+            values = [(f"{prefix}grid.env_kwargs[{i}]", v)
+                      for i, v in enumerate(grid["env_kwargs"])]
+        else:
+            values = [("config.env_kwargs", config.get("env_kwargs") or {})]
+        for where, kwargs in values:
+            for env in envs:
+                key = (env, json.dumps(kwargs, sort_keys=True))
+                if not kwargs or key in checked:
+                    continue
+                checked.add(key)
+                try:
+                    check_env_kwargs(env, kwargs)
+                except ConfigError as err:
+                    raise SweepError(where, _message(err, "env_kwargs")) from None
 
 
 def _make(algo: str, env: str, seed: int, steps: int, overrides: dict[str, Any],
