@@ -4,6 +4,7 @@ gait animation and strips included."""
 import csv
 import re
 import sys
+from html import unescape
 from pathlib import Path
 
 ALGOS = ("sac", "cprl", "rpc", "vib", "lzsac", "non_infonce", "non_cp")
@@ -27,22 +28,19 @@ def main(report: Path) -> int:
             problems.append(f"Table D2 has no cell for {algo}")
         elif any(r["n"] != "2" for r in cells):
             problems.append(f"Table D2 cell of {algo} does not have both seeds")
-    # the across-sweep Table D2 (issue 27): the micro-sweep is its only sweep here, so every
-    # Table D2 method is a cell of it with both seeds; the ablations stay out
-    across = report / "tables" / "table_d2_return_all_sweeps.csv"
-    if not across.exists():
-        problems.append("missing tables/table_d2_return_all_sweeps.csv")
-    else:
-        with open(across, newline="") as f:
-            cells = [r for r in csv.DictReader(f) if r["n"] not in ("", "0")]
-        for algo in ("cprl", "lzsac", "rpc", "vib", "sac"):
-            if not any(r["algo"] == algo and r["n"] == "2" for r in cells):
-                problems.append(f"the across-sweep Table D2 has no 2-seed cell for {algo}")
-        if any(r["algo"] in ("non_infonce", "non_cp") for r in cells):
-            problems.append("the across-sweep Table D2 holds an ablation")
-    for name in ("aggregate.md", "aggregate.csv", "sources_all_sweeps.csv"):
-        if not (report / "tables" / name).exists():
-            problems.append(f"missing tables/{name}")
+    # the across-sweep Table D2 (issue 27, analysis/across.py) takes only runs at SPEC's
+    # defaults; the micro-sweep's runs hold batch_size 64 and hidden_size 64, so none of its
+    # tables may be built, and the report must say which keys kept each method out
+    # (tests/test_report_cli.py builds them from synthetic runs at the defaults)
+    for name in ("table_d2_return_all_sweeps.csv", "aggregate.md", "aggregate.csv",
+                 "sources_all_sweeps.csv"):
+        if (report / "tables" / name).exists():
+            problems.append(f"tables/{name} built from runs off SPEC's defaults")
+    kept_out = re.findall(r"left out: (\S+) on InvertedPendulum-v5 \(sweep ci_micro\): not at "
+                          r"SPEC's defaults \(batch_size=64, hidden_size=64\)", unescape(html))
+    if len(set(kept_out)) != 5:  # Table D2's five methods; the ablations never enter
+        problems.append(f"report.html says why {len(set(kept_out))} of the 5 methods are kept "
+                        "out of the across-sweep tables, not 5")
     # what made the runs (provenance.json): every trial of the micro-sweep wrote one
     for kind in ("md", "csv"):
         if not (report / "tables" / f"provenance.{kind}").exists():

@@ -166,9 +166,10 @@ def _build(args, results, work: Path, previous: Path | None = None) -> tuple[lis
         notes += [f"across sweeps: not used: {n}" for n in across.not_used]
     else:
         across_makers = []
-        if across is not None:
-            notes.append("across sweeps: no cell at a method's default grid point; the "
-                         "across-sweep tables are not built")
+        if across is not None:  # say why: each cell left out, with its reason
+            notes.append("across sweeps: no cell at SPEC's defaults; the across-sweep tables "
+                         "are not built")
+            notes += [f"across sweeps: left out: {n}" for n in across.left_out]
     for label, make in across_makers + makers:
         kind = guarded(label, make)
         frame = across.finals if label.endswith("(all sweeps)") else finals
