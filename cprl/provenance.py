@@ -72,13 +72,30 @@ def package_versions(extra: tuple[str, ...] = ()) -> dict:
 
 
 def cpu_model() -> str:
+    """The CPU's model name, then its family and model numbers and the SIMD level torch's
+    kernels dispatch to, e.g. "AMD EPYC (family 25 model 17, torch AVX512)": a bare
+    "AMD EPYC" names a Zen 3 with AVX2 and a Zen 4 with AVX-512 alike, whose float kernels
+    round differently."""
+    name, ids = None, {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = (part.strip() for part in line.partition(":"))
+            if key.lower() == "model name" and name is None:
+                name = value
+            elif key.lower() in ("cpu family", "model") and key.lower() not in ids:
+                ids[key.lower()] = value
+            elif not line.strip() and name is not None:
+                break  # the first processor's block is enough
     except OSError:
         pass
-    return platform.processor() or platform.machine() or "unknown"
+    name = name or platform.processor() or platform.machine() or "unknown"
+    details = [f"family {ids['cpu family']} model {ids['model']}"] if len(ids) == 2 else []
+    try:
+        import torch
+        details.append(f"torch {torch.backends.cpu.get_cpu_capability()}")
+    except (ImportError, AttributeError):
+        pass
+    return f"{name} ({', '.join(details)})" if details else name
 
 
 def attempt(threads: int, device: str, start_step: int, extra_packages: tuple[str, ...] = (),

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -248,6 +249,64 @@ def _check_existing(run_dir: Path, cfg: Config) -> None:
                 f"use another --out")
 
 
+@dataclass
+class _Run:
+    """What one call of `train` holds: the seeds' envs, the agent, its replay buffer, its
+    random streams and its logs (member i of every list is seed i)."""
+
+    cfg: Config
+    seeds: list[int]
+    run_dirs: list[Path]
+    seed_cfgs: list[Config]
+    checkpoint_dir: Path
+    device: torch.device
+    envs: list
+    eval_envs: list
+    scale: ActionScale
+    obs_dim: int
+    act_dim: int
+    agent: Any
+    buffer: ReplayBuffer
+    streams: SeedStreams
+    warmup_rngs: list[np.random.Generator]
+    eval_logs: list[CsvLog]
+    train_logs: list[CsvLog]
+
+    def close_envs(self) -> None:
+        for env in self.envs + self.eval_envs:
+            env.close()
+
+
+class _UpdateStats:
+    """The update metrics summed between two train.csv rows, and the env steps per second of
+    that interval."""
+
+    def __init__(self, run: _Run, step: int):
+        self.run, self.sums, self.n_updates = run, {}, 0
+        self.interval_start, self.interval_step = time.perf_counter(), step
+
+    def add(self, metrics: dict[str, torch.Tensor]) -> None:
+        for name, value in metrics.items():
+            if name in self.sums:
+                self.sums[name].add_(value)
+            else:
+                self.sums[name] = value.clone()
+        self.n_updates += 1
+
+    def check_finite(self, step: int) -> None:
+        if self.sums:
+            _check_finite(self.sums, step, self.run.seeds, self.run.run_dirs)
+
+    def write_rows(self, step: int) -> None:
+        now = time.perf_counter()
+        sps = (step - self.interval_step) / max(now - self.interval_start, 1e-9)
+        self.interval_start, self.interval_step = now, step
+        if self.n_updates:
+            _write_train_rows(self.run.train_logs, self.sums, self.n_updates, step, sps,
+                              self.run.seeds)
+            self.sums, self.n_updates = {}, 0
+
+
 def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None = None,
           on_eval: Callable[[list[dict]], None] | None = None, progress: bool = True,
           should_stop: Callable[[], bool] | None = None) -> TrainResult:
@@ -256,6 +315,66 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     Resumes from `checkpoint_dir` (default: <first run dir>/checkpoint) when a checkpoint
     exists. `on_eval(rows)` is called after each evaluation with one row per seed.
     """
+    run, thread_source = _open_run(cfg, run_dirs, checkpoint_dir)
+    step, finished = _resume_or_start(run)
+    if finished:
+        run.close_envs()
+        return TrainResult(step, True, True, [])
+    obs, step_in_episode = _reset_envs(run, step)
+    meter = Progress(cfg.steps, step, progress)
+    stats = _UpdateStats(run, step)
+    last_eval: list[dict] = []
+    # Default threads: this run's share of the cores, re-checked as other runs come and go.
+    core_share = CoreShare() if thread_source == "cores" else None
+    try:
+        _follow_core_share(core_share)
+        # provenance.json: one entry per attempt (a start from step 0 begins the file anew).
+        entry = provenance.attempt(torch.get_num_threads(), cfg.device, step,
+                                   update="fused" if cfg.uses_fused_update else "eager")
+        for d in run.run_dirs:
+            provenance.record(d, entry, fresh=step == 0)
+
+        # Algorithm C1, one env step of every seed per iteration.
+        while step < cfg.steps:
+            actions = _choose_actions(run, obs, step)  # random before learning_starts, then pi
+            obs, step_in_episode = _step_envs(run, obs, actions, step_in_episode)
+            step += 1
+            if step > cfg.learning_starts:
+                for _ in range(cfg.updates_per_step):
+                    stats.add(run.agent.update(_sample_batch(run), run.streams))
+
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                stats.write_rows(step)
+            meter.advance(step)
+            if step % SHARE_CHECK_EVERY == 0:
+                _follow_core_share(core_share)
+            if step % cfg.eval_every == 0 or step == cfg.steps:
+                stats.check_finite(step)  # never evaluate a diverged policy
+                last_eval = _evaluate_and_save(run, step)
+                meter.evaluated(step, float(np.mean([r["return_mean"] for r in last_eval])))
+                if on_eval is not None:
+                    on_eval(last_eval)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                stats.check_finite(step)  # never checkpoint a diverged state
+                _save_checkpoint(run, step, finished=step == cfg.steps)
+            if should_stop is not None and should_stop():
+                break
+    finally:
+        meter.close()
+        if core_share is not None:
+            core_share.close()
+        for log in run.eval_logs + run.train_logs:
+            log.close()
+        run.close_envs()
+    return TrainResult(step, step >= cfg.steps, False, last_eval)
+
+
+# ------------------------------------------------------------------ the loop's phases, in order
+
+def _open_run(cfg: Config, run_dirs: list[Path] | Path,
+              checkpoint_dir: Path | None) -> tuple[_Run, str]:
+    """Check the run folders, set the threads, and build the envs, the agent, the buffer, the
+    random streams and the logs (nothing is read from a checkpoint yet)."""
     seeds = cfg.seed_list
     run_dirs = [Path(run_dirs)] if isinstance(run_dirs, (str, Path)) else [Path(d)
                                                                            for d in run_dirs]
@@ -263,7 +382,6 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
         raise ValueError(f"{len(seeds)} seeds need {len(seeds)} run folders, got {len(run_dirs)}")
     checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else run_dirs[0] / "checkpoint"
     recover_checkpoint(checkpoint_dir)
-    checkpoint_path = checkpoint_dir / CHECKPOINT_FILE
     seed_cfgs = [seed_config(cfg, s) for s in seeds]
     for d, c in zip(run_dirs, seed_cfgs, strict=True):
         _check_existing(d, c)
@@ -278,160 +396,127 @@ def train(cfg: Config, run_dirs: list[Path] | Path, checkpoint_dir: Path | None 
     eval_envs = [make_env(cfg.env, cfg.env_kwargs) for _ in seeds]
     obs_dim = int(np.prod(envs[0].observation_space.shape))
     act_dim = int(np.prod(envs[0].action_space.shape))
-    scale = ActionScale(envs[0].action_space)
     agent = registry.get(cfg.algo)(cfg, obs_dim, act_dim, seeds, device)
     buffer = ReplayBuffer(len(seeds), min(cfg.buffer_size, cfg.steps + 1), obs_dim, act_dim,
                           device)
-    streams = SeedStreams(seeds, device)
-    warmup_rngs = [np.random.default_rng([s, 11]) for s in seeds]
-
-    step = 0
     # tb/ of each seed: its eval.csv and train.csv rows as TensorBoard scalars (cprl.logger).
     tbs = [ScalarEvents(d / "tb") if cfg.tensorboard else None for d in run_dirs]
-    eval_logs = [CsvLog(d / "eval.csv", EVAL_COLUMNS, tb)
-                 for d, tb in zip(run_dirs, tbs, strict=True)]
-    train_logs = [CsvLog(d / "train.csv", TRAIN_COLUMNS, tb)
-                  for d, tb in zip(run_dirs, tbs, strict=True)]
-    if checkpoint_path.exists():
-        state = torch.load(checkpoint_path, weights_only=True, map_location=device)
-        if state["finished"]:
-            for env in envs + eval_envs:
-                env.close()
-            return TrainResult(state["step"], True, True, [])
-        step = state["step"]
-        try:
-            agent.load_checkpoint_state(state["agent"])
-        except (KeyError, ValueError, RuntimeError) as err:  # written by another version
-            raise RunConflictError(f"{checkpoint_path}: cannot resume from this checkpoint "
-                                   f"({type(err).__name__}: {err}); move the folder away "
-                                   "or start afresh") from err
-        buffer.load(checkpoint_dir / "buffer")
-        streams.load_state_dict(state["streams"])
-        for rng, rng_state in zip(warmup_rngs, state["warmup_rngs"], strict=True):
-            rng.bit_generator.state = rng_state
-        for log in eval_logs + train_logs:
-            log.resume(step)
-    else:
-        # No checkpoint yet (a new run, or one killed before its first checkpoint): start over.
-        for d, c in zip(run_dirs, seed_cfgs, strict=True):
+    run = _Run(cfg, seeds, run_dirs, seed_cfgs, checkpoint_dir, device, envs, eval_envs,
+               ActionScale(envs[0].action_space), obs_dim, act_dim, agent, buffer,
+               SeedStreams(seeds, device), [np.random.default_rng([s, 11]) for s in seeds],
+               [CsvLog(d / "eval.csv", EVAL_COLUMNS, tb)
+                for d, tb in zip(run_dirs, tbs, strict=True)],
+               [CsvLog(d / "train.csv", TRAIN_COLUMNS, tb)
+                for d, tb in zip(run_dirs, tbs, strict=True)])
+    return run, thread_source
+
+
+def _resume_or_start(run: _Run) -> tuple[int, bool]:
+    """Load the checkpoint if there is one, else write each seed's config.json and start its
+    logs. Returns (step, finished)."""
+    checkpoint_path = run.checkpoint_dir / CHECKPOINT_FILE
+    if not checkpoint_path.exists():
+        # A new run, or one killed before its first checkpoint: start over.
+        for d, c in zip(run.run_dirs, run.seed_cfgs, strict=True):
             d.mkdir(parents=True, exist_ok=True)
             write_atomic(d / "config.json", c.to_json() + "\n")
-        for log in eval_logs + train_logs:
+        for log in run.eval_logs + run.train_logs:
             log.start()
+        return 0, False
+    state = torch.load(checkpoint_path, weights_only=True, map_location=run.device)
+    if state["finished"]:
+        return state["step"], True
+    try:
+        run.agent.load_checkpoint_state(state["agent"])
+    except (KeyError, ValueError, RuntimeError) as err:  # written by another version
+        raise RunConflictError(f"{checkpoint_path}: cannot resume from this checkpoint "
+                               f"({type(err).__name__}: {err}); move the folder away "
+                               "or start afresh") from err
+    run.buffer.load(run.checkpoint_dir / "buffer")
+    run.streams.load_state_dict(state["streams"])
+    for rng, rng_state in zip(run.warmup_rngs, state["warmup_rngs"], strict=True):
+        rng.bit_generator.state = rng_state
+    for log in run.eval_logs + run.train_logs:
+        log.resume(state["step"])
+    return state["step"], False
 
-    def save_checkpoint(finished: bool) -> None:
-        state = {"step": step, "finished": finished, "agent": agent.checkpoint_state(),
-                 "streams": streams.state_dict(),
-                 "warmup_rngs": [r.bit_generator.state for r in warmup_rngs]}
-        # A finished run never loads its buffer again: leave it out and spare the disk.
-        write_checkpoint(checkpoint_dir, state, None if finished else buffer)
 
-    obs, step_in_episode = [], np.zeros(len(seeds), dtype=np.int64)
-    for env, seed in zip(envs, seeds, strict=True):
+def _reset_envs(run: _Run, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each seed's first observation (a resumed run starts a new episode) and its step in
+    the episode."""
+    obs = []
+    for env, seed in zip(run.envs, run.seeds, strict=True):
         o, _ = env.reset(seed=train_reset_seed(seed, step))
         env.action_space.seed(seed)
         obs.append(o)
-    obs = np.stack(obs).astype(np.float32)
+    return np.stack(obs).astype(np.float32), np.zeros(len(run.seeds), dtype=np.int64)
 
-    meter = Progress(cfg.steps, step, progress)
-    sums: dict[str, torch.Tensor] = {}
-    n_updates = 0
-    interval_start, interval_step = time.perf_counter(), step
-    last_eval: list[dict] = []
-    # Default threads: this run's share of the cores, re-checked as other runs come and go.
-    core_share = CoreShare() if thread_source == "cores" else None
-    try:
-        if core_share is not None:
-            torch.set_num_threads(resolve_threads(0, core_share.live_runs())[0])
-        # provenance.json: one entry per attempt (a start from step 0 begins the file anew).
-        entry = provenance.attempt(torch.get_num_threads(), cfg.device, step,
-                                   update="fused" if cfg.uses_fused_update else "eager")
-        for d in run_dirs:
-            provenance.record(d, entry, fresh=step == 0)
-        while step < cfg.steps:
-            # Algorithm C1: uniform-random actions for `learning_starts` steps, then pi.
-            if step < cfg.learning_starts:
-                policy_actions = np.stack([rng.uniform(-1.0, 1.0, act_dim) for rng in warmup_rngs])
-            else:
-                obs_t = torch.as_tensor(obs, device=device).unsqueeze(1)
-                policy_actions = agent.act(obs_t, streams).squeeze(1).cpu().numpy()
-            next_obs = np.empty_like(obs)
-            rewards = np.empty(len(seeds))
-            terminated = np.zeros(len(seeds), dtype=bool)
-            truncated = np.zeros(len(seeds), dtype=bool)
-            final_obs = np.empty_like(obs)
-            for i, env in enumerate(envs):
-                o, r, term, trunc, _ = env.step(scale.to_env(policy_actions[i]))
-                rewards[i], terminated[i], truncated[i] = r, term, trunc
-                final_obs[i] = o
-                if term or trunc:
-                    o, _ = env.reset()
-                next_obs[i] = o
-            buffer.add(obs, policy_actions, rewards, terminated, truncated, final_obs,
-                       step_in_episode)
-            step_in_episode = np.where(terminated | truncated, 0, step_in_episode + 1)
-            obs = next_obs
-            step += 1
 
-            if step > cfg.learning_starts:
-                for _ in range(cfg.updates_per_step):
-                    batch = buffer.sample(cfg.batch_size, streams)
-                    if getattr(agent, "needs_action_history", False):  # lzsac's windows
-                        batch.extras["action_history"] = buffer.action_history(
-                            batch.extras["slots"], agent.history_window)
-                    metrics = agent.update(batch, streams)
-                    for name, value in metrics.items():
-                        if name in sums:
-                            sums[name].add_(value)
-                        else:
-                            sums[name] = value.clone()
-                    n_updates += 1
+def _choose_actions(run: _Run, obs: np.ndarray, step: int) -> np.ndarray:
+    """Algorithm C1: uniform-random actions in [-1, 1] for `learning_starts` steps, then a
+    sample of pi (in tanh units; `ActionScale` maps them to the env's bounds)."""
+    if step < run.cfg.learning_starts:
+        return np.stack([rng.uniform(-1.0, 1.0, run.act_dim) for rng in run.warmup_rngs])
+    obs_t = torch.as_tensor(obs, device=run.device).unsqueeze(1)
+    return run.agent.act(obs_t, run.streams).squeeze(1).cpu().numpy()
 
-            if step % cfg.log_every == 0 or step == cfg.steps:
-                now = time.perf_counter()
-                sps = (step - interval_step) / max(now - interval_start, 1e-9)
-                interval_start, interval_step = now, step
-                if n_updates:
-                    _write_train_rows(train_logs, sums, n_updates, step, sps, seeds)
-                    sums, n_updates = {}, 0
-            meter.advance(step)
-            if core_share is not None and step % SHARE_CHECK_EVERY == 0:
-                threads, _ = resolve_threads(0, core_share.live_runs())
-                if threads != torch.get_num_threads():
-                    torch.set_num_threads(threads)
 
-            if step % cfg.eval_every == 0 or step == cfg.steps:
-                if sums:  # never evaluate a diverged policy
-                    _check_finite(sums, step, seeds, run_dirs)
-                rows, trajectories = evaluate(agent, eval_envs, scale, cfg, step, device)
-                for log, row in zip(eval_logs, rows, strict=True):
-                    log.write(row)
-                for d, traj in zip(run_dirs, trajectories, strict=True):
-                    _save_npz(d / "trajectories.npz", traj)
-                # policy.pt: each seed's own actor (and encoder) as of this evaluation.
-                for member, (d, c) in enumerate(zip(run_dirs, seed_cfgs, strict=True)):
-                    save_policy(d / POLICY_FILE, agent, member, c.to_dict(), step, obs_dim,
-                                act_dim)
-                last_eval = rows
-                meter.evaluated(step, float(np.mean([r["return_mean"] for r in rows])))
-                if on_eval is not None:
-                    on_eval(rows)
+def _step_envs(run: _Run, obs: np.ndarray, actions: np.ndarray,
+               step_in_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step every seed's env, store the transitions, and reset the envs whose episode ended.
+    The buffer keeps the true last observation (`final_obs`), never the reset one."""
+    n = len(run.seeds)
+    next_obs, final_obs = np.empty_like(obs), np.empty_like(obs)
+    rewards = np.empty(n)
+    terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    for i, env in enumerate(run.envs):
+        o, r, term, trunc, _ = env.step(run.scale.to_env(actions[i]))
+        rewards[i], terminated[i], truncated[i] = r, term, trunc
+        final_obs[i] = o
+        if term or trunc:
+            o, _ = env.reset()
+        next_obs[i] = o
+    run.buffer.add(obs, actions, rewards, terminated, truncated, final_obs, step_in_episode)
+    return next_obs, np.where(terminated | truncated, 0, step_in_episode + 1)
 
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                if sums:  # never checkpoint a diverged state
-                    _check_finite(sums, step, seeds, run_dirs)
-                save_checkpoint(finished=step == cfg.steps)
-            if should_stop is not None and should_stop():
-                break
-    finally:
-        meter.close()
-        if core_share is not None:
-            core_share.close()
-        for log in eval_logs + train_logs:
-            log.close()
-        for env in envs + eval_envs:
-            env.close()
-    return TrainResult(step, step >= cfg.steps, False, last_eval)
+
+def _sample_batch(run: _Run):
+    batch = run.buffer.sample(run.cfg.batch_size, run.streams)
+    if getattr(run.agent, "needs_action_history", False):  # lzsac's windows
+        batch.extras["action_history"] = run.buffer.action_history(
+            batch.extras["slots"], run.agent.history_window)
+    return batch
+
+
+def _follow_core_share(core_share: CoreShare | None) -> None:
+    """Default threads: this run's share of the cores, as other runs come and go."""
+    if core_share is not None:
+        threads, _ = resolve_threads(0, core_share.live_runs())
+        if threads != torch.get_num_threads():
+            torch.set_num_threads(threads)
+
+
+def _evaluate_and_save(run: _Run, step: int) -> list[dict]:
+    """Evaluate every seed; write its eval.csv row, its stored episodes and its policy.pt
+    (each seed's own actor, and encoder, as of this evaluation)."""
+    rows, trajectories = evaluate(run.agent, run.eval_envs, run.scale, run.cfg, step,
+                                  run.device)
+    for log, row in zip(run.eval_logs, rows, strict=True):
+        log.write(row)
+    for d, traj in zip(run.run_dirs, trajectories, strict=True):
+        _save_npz(d / "trajectories.npz", traj)
+    for member, (d, c) in enumerate(zip(run.run_dirs, run.seed_cfgs, strict=True)):
+        save_policy(d / POLICY_FILE, run.agent, member, c.to_dict(), step, run.obs_dim,
+                    run.act_dim)
+    return rows
+
+
+def _save_checkpoint(run: _Run, step: int, finished: bool) -> None:
+    state = {"step": step, "finished": finished, "agent": run.agent.checkpoint_state(),
+             "streams": run.streams.state_dict(),
+             "warmup_rngs": [r.bit_generator.state for r in run.warmup_rngs]}
+    # A finished run never loads its buffer again: leave it out and spare the disk.
+    write_checkpoint(run.checkpoint_dir, state, None if finished else run.buffer)
 
 
 def write_checkpoint(folder: Path, state: dict, buffer: ReplayBuffer | None) -> None:

@@ -248,3 +248,19 @@ def test_check_provenance_passes_a_good_file(tmp_path):
     provenance.record(tmp_path, provenance.attempt(1, "cpu", 0), fresh=True)
     provenance.record(tmp_path, provenance.attempt(1, "cpu", 500), fresh=False)
     assert check_provenance(tmp_path) == []
+
+
+def test_cpu_model_names_the_family_model_and_simd_level(tmp_path, monkeypatch):
+    """Two CPUs of one model name (a Zen 3 with AVX2, a Zen 4 with AVX-512: both "AMD EPYC")
+    round float kernels differently; cpu_model tells them apart."""
+    import torch
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\n"
+                       "model\t\t: 17\nmodel name\t: AMD EPYC\n\nprocessor\t: 1\n"
+                       "cpu family\t: 99\nmodel\t\t: 98\nmodel name\t: Other\n")
+    real_path = provenance.Path
+    monkeypatch.setattr(provenance, "Path", lambda p: cpuinfo if p == "/proc/cpuinfo"
+                        else real_path(p))
+    capability = torch.backends.cpu.get_cpu_capability()
+    assert provenance.cpu_model() == f"AMD EPYC (family 25 model 17, torch {capability})"
