@@ -35,25 +35,26 @@ MATMULS = {"aten.bmm.default", "aten.baddbmm.default", "aten.mm.default",
 ADD_FIRST = {"aten.baddbmm.default", "aten.addmm.default"}
 
 
-def make_agent(algo: str, fused: bool, batch: int, k: int):
+def make_agent(algo: str, fused: bool, batch: int, k: int, env: str = "Hopper-v5",
+               obs: int = OBS, act: int = ACT, settings: dict | None = None):
     from cprl.registry import get, make_config
 
-    overrides = {"fused_update": fused, "batch_size": batch}
+    overrides = {**(settings or {}), "fused_update": fused, "batch_size": batch}
     if k > 1:
         overrides["seeds"] = list(range(k))
-    cfg = make_config(algo, "Hopper-v5", 0, 10_000, overrides)
-    return get(algo)(cfg, OBS, ACT, list(range(k)), torch.device("cpu")), cfg
+    cfg = make_config(algo, env, 0, 10_000, overrides)
+    return get(algo)(cfg, obs, act, list(range(k)), torch.device("cpu")), cfg
 
 
-def random_batches(k: int, batch: int, n: int):
+def random_batches(k: int, batch: int, n: int, obs: int = OBS, act: int = ACT):
     from cprl.buffer import Batch
 
     g = torch.Generator().manual_seed(0)
-    return [Batch.from_parts(torch.randn(k, batch, OBS, generator=g),
-                             torch.rand(k, batch, ACT, generator=g) * 2 - 1,
+    return [Batch.from_parts(torch.randn(k, batch, obs, generator=g),
+                             torch.rand(k, batch, act, generator=g) * 2 - 1,
                              torch.randn(k, batch, generator=g),
                              (torch.rand(k, batch, generator=g) < 0.01).float(),
-                             torch.randn(k, batch, OBS, generator=g)) for _ in range(n)]
+                             torch.randn(k, batch, obs, generator=g)) for _ in range(n)]
 
 
 def time_updates(agent, batches, streams) -> list[float]:

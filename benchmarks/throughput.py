@@ -25,6 +25,13 @@ eager implementation has no cache, and its one run serves both.
 `--threads N` pins every worker to the same N cores (and gives torch N threads), so JAX's
 thread pool gets the same cores as PyTorch's; 0 (the default) leaves every core to each.
 SB3 and SBX are optional: pip install -c constraints-cpu.txt -e ".[bench]".
+
+The floor (issue 29) is what the run cannot go below on this CPU: its updates' matmul FLOPs
+(every bmm/baddbmm/mm/addmm of one eager update, counted by profile_update.py's dispatch
+hook) at the GEMM rate of a 256x256x256 fp32 matmul, plus the env's own steps (gym.make's
+env, random actions, resets included). Both rates are measured in this invocation, before
+and after the runs, at the workers' thread count; the faster of the two counts. `x floor`
+is the whole process over it. SB3 and SBX SAC get sac's floor.
 """
 
 from __future__ import annotations
@@ -179,7 +186,7 @@ def implementations(args) -> list[tuple[str, str, dict, str]]:
                 continue  # lzsac has no fused update
             fused = "true" if path == "fused" else "false"
             ours.append(("ours", algo, {**args.set, "fused_update": fused}, f"{algo} ({path})"))
-    return ours + [(p, "sac", {}, PEER_NAMES[p]) for p in args.peers]
+    return ours + [(p, "sac", {}, PEER_NAMES[p]) for p in args.peers]  # sac's floor too
 
 
 def cache_env(folder: Path) -> dict:
@@ -213,6 +220,85 @@ def run_worker(impl: str, algo: str, args, steps: int, cache: Path, seeds: int =
     return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": wall}
 
 
+def gemm_gflops(threads: int, n: int = 256) -> float:
+    """fp32 n x n x n matmul rate with `threads` torch threads: best of 7 loops of 200."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(50):
+        a @ b
+    best = float("inf")
+    for _ in range(7):
+        t = time.perf_counter()
+        for _ in range(200):
+            a @ b
+        best = min(best, (time.perf_counter() - t) / 200)
+    return 2.0 * n ** 3 / best / 1e9
+
+
+def env_step_s(env_id: str, steps: int = 3000) -> float:
+    """Seconds per step of the plain env (gym.make), uniform-random actions, resets counted."""
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    t = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(np.asarray(a))
+        if terminated or truncated:
+            env.reset()
+    elapsed = time.perf_counter() - t
+    env.close()
+    return elapsed / steps
+
+
+def update_gflop(algo: str, env_id: str, batch: int, settings: dict) -> float | None:
+    """Matmul GFLOP of one eager update of `algo` at the env's sizes (None for lzsac: its
+    bonus reads action histories that random batches lack)."""
+    if algo == "lzsac":
+        return None
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    from profile_update import make_agent, matmul_floor, random_batches
+
+    from cprl.rng import SeedStreams
+
+    env = gym.make(env_id)
+    obs, act = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
+    env.close()
+    keys = {k: v for k, v in settings.items() if k != "fused_update"}
+    agent, _ = make_agent(algo, False, batch, 1, env_id, obs, act, keys)
+    streams = SeedStreams([0], torch.device("cpu"))
+    return matmul_floor(agent, random_batches(1, batch, 1, obs, act)[0], streams, 1)[2]
+
+
+def measure_floor_rates(args) -> dict:
+    threads = args.threads or len(os.sched_getaffinity(0))
+    return {"threads": threads, "gemm_gflops": gemm_gflops(threads),
+            "env_step_ms": 1e3 * env_step_s(args.env)}
+
+
+def add_floors(table: dict, args, steps: int, rates: list[dict], gflops: dict) -> None:
+    """Each row's floor and its ratio to it (see the module docstring)."""
+    gemm = max(r["gemm_gflops"] for r in rates)
+    env_ms = min(r["env_step_ms"] for r in rates)
+    updates = steps - args.warmup
+    for row in table.values():
+        flop = gflops.get(row.get("algo_for_floor"))
+        if flop is None:
+            row["floor_s"] = row["x_floor"] = None
+            continue
+        row["floor_s"] = updates * flop / gemm + steps * env_ms / 1e3
+        row["x_floor"] = row["process_s"] / row["floor_s"]
+        row["floor_parts"] = {"update_gflop": flop, "gemm_gflops": gemm,
+                              "env_step_ms": env_ms, "updates": updates}
+
+
 def median(values):
     return statistics.median(values) if values else float("nan")
 
@@ -226,7 +312,7 @@ def measure(args, steps: int, scratch: Path) -> dict:
         return scratch / ("warm-" + "".join(c if c.isalnum() else "_" for c in name))
 
     for impl, algo, settings, name in impls:
-        runs[name] = {"warm": [], "cold": []}
+        runs[name] = {"warm": [], "cold": [], "algo": algo, "settings": settings}
         if compiles(impl, algo, settings, args.env, steps, args.warmup):
             # fill the warm cache, untimed
             run_worker(impl, algo, args, steps, warm_cache(name), settings=settings)
@@ -252,6 +338,7 @@ def summarize(runs: dict[str, dict[str, list[dict]]]) -> dict:
     for name, kinds in runs.items():
         warm = kinds["warm"]
         table[name] = {
+            "algo_for_floor": kinds.get("algo"),
             "process_s": median([r["process_s"] for r in warm]),
             "first_update_s": median([r["first_update_s"] for r in warm]),
             "steady_updates_per_s": median([r["steady_updates_per_s"] for r in warm]),
@@ -259,7 +346,7 @@ def summarize(runs: dict[str, dict[str, list[dict]]]) -> dict:
             else None,
             "cold_first_update_s": (median([r["first_update_s"] for r in kinds["cold"]])
                                     if kinds["cold"] else None),
-            "runs": kinds}
+            "runs": {"warm": kinds["warm"], "cold": kinds["cold"]}}
     for row in table.values():
         row["speedup"] = {peer: table[peer]["process_s"] / row["process_s"]
                           for peer in PEER_NAMES.values() if peer in table}
@@ -268,15 +355,28 @@ def summarize(runs: dict[str, dict[str, list[dict]]]) -> dict:
 
 def markdown(table: dict, steps: int, args) -> str:
     peers = [p for p in PEER_NAMES.values() if p in table]
-    head = ("| implementation | whole process (s) | " + " | ".join(f"× {p}" for p in peers)
-            + " | first update (s) | later updates/s |")
+    floors = any(row.get("x_floor") for row in table.values())
+    cols = (["implementation", "whole process (s)"] + [f"× {p}" for p in peers]
+            + ["first update (s)", "later updates/s"] + (["floor (s)", "× floor"] if floors
+                                                         else []))
     lines = [f"{args.env}, {steps:,} env steps ({args.warmup:,} random, then one update per "
-             f"step), median of {args.repeats} whole processes, warm caches:", "", head,
-             "| " + " | ".join(["---"] * (4 + len(peers))) + " |"]
+             f"step), median of {args.repeats} whole processes, warm caches:", "",
+             "| " + " | ".join(cols) + " |", "| " + " | ".join(["---"] * len(cols)) + " |"]
     for name, row in table.items():
-        ratios = " | ".join(f"{row['speedup'][p]:.2f}×" for p in peers)
-        lines.append(f"| {name} | {row['process_s']:.1f} | {ratios} | "
-                     f"{row['first_update_s']:.2f} | {row['steady_updates_per_s']:.1f} |")
+        cells = ([name, f"{row['process_s']:.1f}"] + [f"{row['speedup'][p]:.2f}×" for p in peers]
+                 + [f"{row['first_update_s']:.2f}", f"{row['steady_updates_per_s']:.1f}"])
+        if floors:
+            cells += ([f"{row['floor_s']:.1f}", f"{row['x_floor']:.2f}×"] if row.get("x_floor")
+                      else ["–", "–"])
+        lines.append("| " + " | ".join(cells) + " |")
+    parts = next((r["floor_parts"] for r in table.values() if r.get("floor_parts")), None)
+    if parts:
+        lines += ["", f"Floor: {parts['updates']:,} updates x the method's matmul GFLOP per "
+                  f"update at {parts['gemm_gflops']:.1f} GFLOP/s (256^3 fp32 GEMM, "
+                  f"{args.threads or 'all'} thread(s)), plus {steps:,} env steps at "
+                  f"{parts['env_step_ms']:.3f} ms; GFLOP per update: "
+                  + ", ".join(f"{a} {g:.3f}" for a, g in sorted(args.gflops.items())
+                              if g is not None) + "."]
     compiled = {n: r for n, r in table.items() if r["cold_process_s"] is not None}
     if compiled:
         lines += ["", "Compilation (cold: an empty cache folder; warm: one an earlier run filled):",
@@ -370,6 +470,12 @@ def main() -> None:
     print(f"throughput: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}",
           file=sys.stderr)
     report: dict = {"meta": meta, "lengths": {}}
+    rates = [measure_floor_rates(args)]
+    args.gflops = {algo: update_gflop(algo, args.env, args.batch, args.set)
+                   for algo in sorted(set(args.algos) | ({"sac"} if args.peers else set()))}
+    print(f"throughput: floor rates before the runs: {rates[0]}, GFLOP per update "
+          f"{args.gflops}", file=sys.stderr)
+    tables = {}
     with tempfile.TemporaryDirectory(prefix="cprl-throughput-") as tmp:
         scratch = Path(tmp)
         for steps in args.steps:
@@ -382,9 +488,16 @@ def main() -> None:
                       f"{v['vectorized_aggregate_sps']:.1f} |\n| separate processes, two at a "
                       f"time | {v['separate_aggregate_sps']:.1f} |\n| ratio | {v['ratio']:.2f}× |")
                 continue
-            table = measure(args, steps, scratch)
-            report["lengths"][str(steps)] = table
-            print("\n" + markdown(table, steps, args))
+            tables[steps] = measure(args, steps, scratch)
+    if tables:
+        rates.append(measure_floor_rates(args))
+        print(f"throughput: floor rates after the runs: {rates[1]}", file=sys.stderr)
+        report["floor_rates"] = rates
+        report["update_gflop"] = args.gflops
+    for steps, table in tables.items():
+        add_floors(table, args, steps, rates, args.gflops)
+        report["lengths"][str(steps)] = table
+        print("\n" + markdown(table, steps, args))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
 

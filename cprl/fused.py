@@ -21,6 +21,8 @@ a checkpoint of either path resumes in the other.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
 import os
@@ -110,6 +112,24 @@ def settle_vec_isa_probe() -> None:
         inductor_config.cpp.vec_isa_ok = True
 
 
+@contextlib.contextmanager
+def collector_paused():
+    """Python's cyclic garbage collector off for the block, and what the block left frozen.
+
+    Importing Dynamo and Inductor, tracing and compiling allocate millions of long-lived
+    Python objects, and the collector walked them some 800 times: about 1 s of a warm-cache
+    first update, and another 1.5 s of collection at exit (benchmarks/loop_breakdown.py,
+    Hopper sac). Frozen, they are never walked again; the garbage kept with them is ~6 MB."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+        gc.freeze()
+
+
 class FusedUpdate:
     def __init__(self, agent, representation_type):
         # representation_type: sac.py's Representation, handed in (sac.py imports this file)
@@ -129,9 +149,10 @@ class FusedUpdate:
                      g["step_counts"]) for g in optim.groups]
         self.state = (side(self.critic_optim), side(self.actor_optim),
                       [p.detach() for p in agent._target_params])
-        self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
+        with collector_paused():  # torch.compile imports Dynamo and Inductor
+            self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
+            settle_vec_isa_probe()
         self.compiled_for = None  # the batch layout the guards were last checked on
-        settle_vec_isa_probe()
 
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
         b = batch.action.shape[1]
@@ -141,7 +162,9 @@ class FusedUpdate:
         layout = tuple((x.shape, x.stride()) for x in inputs)
         if layout != self.compiled_for:  # (re)compiles: every guard is built and checked
             self.compiled_for = layout
-            return self.compiled(*args)
+            with collector_paused():
+                metrics = self.compiled(*args)
+            return metrics
         # Later calls see the same tensors (the state shares the parameters' storage) and
         # batches of the layout checked above, so the guards of ~100 tensor arguments
         # (about 0.5 ms per update) are skipped; only those that tell graphs apart still run.

@@ -38,7 +38,16 @@ class EnsembleLinear(nn.Module):
         self.bias[member, 0].uniform_(-bound, bound, generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+        return _affine(x, self.weight, self.bias)
+
+
+def _affine(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x @ w + b over the member axis. A 1-wide output (the critic's Q) is a matrix-vector
+    product, for which MKL's batched GEMM takes 3-4x as long as the elementwise form on the
+    EPYCs and Xeons measured (issue 29; Inductor makes the same change in the fused graph)."""
+    if w.shape[-1] == 1:
+        return (x * w.mT).sum(-1, keepdim=True) + b
+    return torch.baddbmm(b, x, w)
 
 
 class _EnsembleMLPFunction(torch.autograd.Function):
@@ -52,7 +61,7 @@ class _EnsembleMLPFunction(torch.autograd.Function):
         weights, biases = weights_and_biases[0::2], weights_and_biases[1::2]
         activations = [x]  # the input of every layer
         for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            h = torch.baddbmm(b, activations[-1], w)
+            h = _affine(activations[-1], w, b)
             if i < len(weights) - 1:
                 activations.append(h.relu_())
         ctx.save_for_backward(*activations, *weights)
@@ -67,13 +76,15 @@ class _EnsembleMLPFunction(torch.autograd.Function):
         needs = ctx.needs_input_grad
         grads = [None] * (1 + 2 * n)
         for i in reversed(range(n)):
+            narrow = grad.shape[-1] == 1  # a 1-wide layer: elementwise, as in _affine
             if needs[1 + 2 * i]:
-                grads[1 + 2 * i] = torch.bmm(activations[i].transpose(1, 2), grad)
+                grads[1 + 2 * i] = ((activations[i] * grad).sum(1).unsqueeze(-1) if narrow
+                                    else torch.bmm(activations[i].transpose(1, 2), grad))
             if needs[2 + 2 * i]:
                 grads[2 + 2 * i] = grad.sum(1, keepdim=True)
             if i == 0 and not needs[0]:
                 break
-            grad = torch.bmm(grad, weights[i].transpose(1, 2))
+            grad = grad * weights[i].mT if narrow else torch.bmm(grad, weights[i].transpose(1, 2))
             if i > 0:  # ReLU: pass the gradient where the layer's output was positive
                 torch.ops.aten.threshold_backward.grad_input(grad, activations[i], 0,
                                                              grad_input=grad)  # in place
@@ -104,7 +115,7 @@ class EnsembleMLP(nn.Module):
             return self.forward_reference(x, frozen)
         if not torch.is_grad_enabled():  # acting: no graph to record, ReLU in place
             for i, layer in enumerate(self.layers):
-                x = torch.baddbmm(layer.bias, x, layer.weight)
+                x = _affine(x, layer.weight, layer.bias)
                 if i < len(self.layers) - 1:
                     x = x.relu_()
             return x

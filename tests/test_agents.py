@@ -268,20 +268,22 @@ def test_model_input_gradient_reaches_encoder_only_when_enabled(option):
 
 # ----- the hand-written MLP backward against autograd -----
 
-def _mlp_pair(members=3, zero_last=False):
+def _mlp_pair(members=3, zero_last=False, out=4):
     torch.manual_seed(0)
-    net = EnsembleMLP(members, 7, 4, 16, zero_last=zero_last).double()
+    net = EnsembleMLP(members, 7, out, 16, zero_last=zero_last).double()
     for m in range(members):
         net.reset_member(m, torch.Generator().manual_seed(m))
     return net
 
 
+# out 1: a 1-wide last layer (the critic's) runs elementwise, not as a matmul (_affine)
+@pytest.mark.parametrize("out", [4, 1])
 @pytest.mark.parametrize("members", [1, 3])
 @pytest.mark.parametrize("input_grad", [False, True])
-def test_mlp_backward_matches_autograd(input_grad, members):
-    net = _mlp_pair(members)
+def test_mlp_backward_matches_autograd(input_grad, members, out):
+    net = _mlp_pair(members, out=out)
     x = torch.randn(members, 9, 7, dtype=torch.float64, requires_grad=input_grad)
-    upstream = torch.randn(members, 9, 4, dtype=torch.float64)
+    upstream = torch.randn(members, 9, out, dtype=torch.float64)
     params = list(net.parameters())
     ours = torch.autograd.grad((net(x) * upstream).sum(), params + ([x] if input_grad else []))
     ref = torch.autograd.grad((net.forward_reference(x) * upstream).sum(),
@@ -292,7 +294,8 @@ def test_mlp_backward_matches_autograd(input_grad, members):
     torch.testing.assert_close(net(x), net.forward_reference(x))
 
 
-def test_no_grad_mlp_path_agrees_with_the_autograd_path_within_ulps():
+@pytest.mark.parametrize("out", [4, 1])
+def test_no_grad_mlp_path_agrees_with_the_autograd_path_within_ulps(out):
     """Acting and the critic target run the MLP under no_grad, without the autograd node.
 
     The two paths are different kernels (baddbmm with the bias inside the matmul, against bmm
@@ -300,7 +303,7 @@ def test_no_grad_mlp_path_agrees_with_the_autograd_path_within_ulps():
     bit where a Xeon (AVX-512) does not. So what must hold everywhere is agreement within a few
     float64 ulps of the output's scale. Bit equality is needed only where one path is run twice
     (cprl-eval against the run's own evaluation: tests/test_eval_cli.py)."""
-    net = _mlp_pair(members=2)
+    net = _mlp_pair(members=2, out=out)
     x = torch.randn(2, 9, 7, dtype=torch.float64)
     with torch.no_grad():
         acting = net(x)
@@ -323,14 +326,16 @@ def test_acting_draws_the_action_that_sample_draws():
     assert torch.equal(acting, action)
 
 
-def test_mlp_gradcheck():
-    net = _mlp_pair(members=2)
+@pytest.mark.parametrize("out", [4, 1])
+def test_mlp_gradcheck(out):
+    net = _mlp_pair(members=2, out=out)
     x = torch.randn(2, 5, 7, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda inp, *p: net(inp), (x, *net.parameters()))
 
 
-def test_frozen_mlp_gives_input_gradient_and_no_weight_gradient():
-    net = _mlp_pair()
+@pytest.mark.parametrize("out", [4, 1])
+def test_frozen_mlp_gives_input_gradient_and_no_weight_gradient(out):
+    net = _mlp_pair(out=out)
     x = torch.randn(3, 9, 7, dtype=torch.float64, requires_grad=True)
     net(x, frozen=True).sum().backward()
     assert all(p.grad is None for p in net.parameters())

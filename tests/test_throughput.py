@@ -45,6 +45,30 @@ def test_speedups_are_peer_median_over_own_median():
     assert "| sac | " not in text.split("Compilation")[1]
 
 
+def test_the_floor_is_matmul_flops_at_the_best_gemm_rate_plus_the_env_steps():
+    runs = {"sac": {"warm": [row(40.0)], "cold": [], "algo": "sac"},
+            "lzsac": {"warm": [row(90.0)], "cold": [], "algo": "lzsac"},
+            "sb3_sac": {"warm": [row(80.0)], "cold": [], "algo": "sac"}}
+    table = throughput.summarize(runs)
+
+    class Args:
+        env, warmup, repeats, threads = "Hopper-v5", 1000, 1, 2
+        gflops = {"sac": 0.5, "lzsac": None}
+    # the faster GEMM rate (100 GFLOP/s) and the faster env step (0.1 ms) of the two
+    rates = [{"gemm_gflops": 80.0, "env_step_ms": 0.1}, {"gemm_gflops": 100.0,
+                                                         "env_step_ms": 0.2}]
+    throughput.add_floors(table, Args, 10_000, rates, Args.gflops)
+    floor = 9_000 * 0.5 / 100.0 + 10_000 * 0.1e-3  # 45 s of matmuls + 1 s of env steps
+    assert table["sac"]["floor_s"] == pytest.approx(floor)
+    assert table["sac"]["x_floor"] == pytest.approx(40.0 / floor)
+    assert table["sb3_sac"]["x_floor"] == pytest.approx(80.0 / floor)  # sac's floor
+    assert table["lzsac"]["x_floor"] is None  # no FLOP count: no floor
+    text = throughput.markdown(table, 10_000, Args)
+    assert f"| sac | 40.0 | 2.00× | 0.10 | 100.0 | {floor:.1f} | {40.0 / floor:.2f}× |" in text
+    assert "| lzsac | 90.0 | 0.89× | 0.10 | 100.0 | – | – |" in text
+    assert "at 100.0 GFLOP/s" in text
+
+
 def test_the_clock_splits_the_first_update_from_the_later_ones():
     clock = throughput.UpdateClock()
     clock.before_first, clock.after_first, clock.end = 10.0, 12.5, 22.5
