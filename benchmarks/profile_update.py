@@ -11,6 +11,8 @@ the 14-wide input layers) inside its own fused loops, which the replay runs as m
 
     python benchmarks/profile_update.py --algos sac cprl --paths eager fused
     python benchmarks/profile_update.py --algos cprl --paths eager --top 25
+    python benchmarks/profile_update.py --paths fused --inductor max_autotune=true \
+        --inductor max_autotune_gemm_backends=CPP,ATEN   # Inductor's C++ GEMM against MKL
 
 Run it on an idle machine: every number is a median over `--updates` updates after
 `--warmup` (the fused path compiles in its first update, which is left out).
@@ -122,8 +124,19 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--updates", type=int, default=200)
     p.add_argument("--top", type=int, default=15)
+    p.add_argument("--inductor", action="append", default=[], metavar="KEY=VALUE",
+                   help="a torch._inductor.config setting for the fused path (true/false, "
+                   "numbers and strings as written)")
     p.add_argument("--json", default="benchmarks/out/profile_update.json")
     args = p.parse_args(argv)
+    import torch._inductor.config as inductor_config
+
+    for item in args.inductor:
+        key, _, value = item.partition("=")
+        typed = {"true": True, "false": False}.get(value.lower(), value)
+        if isinstance(typed, str) and typed.lstrip("-").isdigit():
+            typed = int(typed)
+        setattr(inductor_config, key, typed)
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
 
@@ -131,6 +144,7 @@ def main(argv=None) -> int:
     from cprl.rng import SeedStreams
 
     out = {**code_version(), "cpu": cpu_model(), "threads": args.threads,
+           "inductor": args.inductor,
            "torch": torch.__version__, "python": platform.python_version(),
            "batch": args.batch, "seeds": args.seeds, "results": []}
     batches = random_batches(args.seeds, args.batch, args.warmup + args.updates)

@@ -139,7 +139,11 @@ class FusedUpdate:
         for group in self.critic_optim.groups + self.actor_optim.groups:
             group["names"] = [names[id(p)] for p in group["params"]]
         self.target_names = [names[id(p)] for p in agent._target_params]
-        self.dual_names = {names[id(p)] for p in agent.dual_parameters()}
+        # A list, in the agent's order: a set's order follows the strings' hashes, which
+        # Python salts per process, so the traced graph (and with it Inductor's cache key)
+        # differed between processes for methods with two multipliers, and about half of
+        # cprl's warm-cache starts compiled afresh (20 s instead of 5).
+        self.dual_names = [names[id(p)] for p in agent.dual_parameters()]
 
         # Everything the graph reads and writes, as plain tensors that share the parameters'
         # and the optimizers' storage (detached, so the graph may update them in place;

@@ -315,3 +315,27 @@ def test_a_batch_of_another_size_is_checked_by_the_guards_not_run_on_a_stale_gra
         mf = fused.update(batch, SeedStreams([b], CPU))
         assert_close(me["critic_loss"], mf["critic_loss"], f"critic loss at batch {b}")
     assert_same_state(eager, fused)
+
+
+def test_the_traced_graph_does_not_depend_on_the_processes_hash_salt():
+    """cprl's two multipliers are clipped in the graph in the agent's order, in every
+    process. A set of their names followed the strings' salted hashes, so two processes
+    traced two graphs, and a warm Inductor cache missed for about half of cprl's starts."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import json, torch; from cprl.registry import get, make_config; "
+            "cfg = make_config('cprl', 'Hopper-v5', 0, 1000, {'fused_update': True}); "
+            "a = get('cprl')(cfg, 11, 3, [0], torch.device('cpu')); "
+            "names = {id(p): n for n, p in a.named_parameters()}; "
+            "print(json.dumps([list(a.fused.dual_names), "
+            "[names[id(p)] for p in a.dual_parameters()]]))")
+    orders = []
+    for salt in ("1", "4"):  # these two salts order {'log_alpha', 'log_beta'} differently
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             env={**os.environ, "PYTHONHASHSEED": salt}, check=True)
+        in_graph, agent_order = json.loads(out.stdout.strip().splitlines()[-1])
+        assert in_graph == agent_order == ["log_alpha", "log_beta"]
+        orders.append(in_graph)
+    assert orders[0] == orders[1]
