@@ -239,6 +239,8 @@ def _type_name(annotation: Any) -> str:
 # commit be2db48):
 # a cold compile costs 27-72 s of whole-process time (vib to rpc) and the fused path saves
 # 2.7-7.1 ms per update, so each method pays after 8.6k-15.5k updates; 20k leaves a margin.
+# Re-measured on a 2-core Zen 4 EPYC (commit 2a3952c): cold break-even at about 23k updates
+# for sac and 15.7k for cprl; warm at 5.1k and 1.6k. 20k kept (sized for a cold cache).
 # Below it, and for lzsac (no fused path) and GPUs (not timed), the eager update runs.
 FUSED_AUTO_ALGOS = ("sac", "cprl", "rpc", "vib", "non_infonce", "non_cp")
 FUSED_AUTO_MIN_UPDATES = 20_000
