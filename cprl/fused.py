@@ -118,8 +118,9 @@ def collector_paused():
 
     Importing Dynamo and Inductor, tracing and compiling allocate millions of long-lived
     Python objects, and the collector walked them some 800 times: about 1 s of a warm-cache
-    first update, and another 1.5 s of collection at exit (benchmarks/loop_breakdown.py,
-    Hopper sac). Frozen, they are never walked again; the garbage kept with them is ~6 MB."""
+    first update, and another 1.4-1.7 s of collection at exit (benchmarks/loop_breakdown.py,
+    Hopper sac, Zen 4 EPYC). Frozen, they are never walked again; the garbage kept with them
+    is ~6 MB."""
     enabled = gc.isenabled()
     gc.disable()
     try:
