@@ -89,7 +89,8 @@ def coverage_text(report: Path) -> str:
         (whole if have == len(METHODS) else partial if have else none).append(task)
     lines = ["\n".join(rows), "",
              "Each cell: the sweep it comes from (runs in the final tables). Every method and "
-             f"SB3 SAC: {', '.join(whole) or 'no task yet'}. Some columns (a method or SB3 SAC) still to come: "
+             f"SB3 SAC: {', '.join(whole) or 'no task yet'}. Some columns (a method or SB3 SAC) "
+             "still to come: "
              f"{', '.join(partial) or 'none'}. No runs yet: {', '.join(none) or 'none'}."]
     return "\n".join(lines) + "\n"
 
