@@ -21,8 +21,18 @@ as TensorBoard scalars (`--no-tensorboard`: none).
 Each run is one process with `--threads` torch threads (default 1); `--jobs` runs that many
 at once. A run writes into a hidden `.<name>.partial/` folder and is renamed to `<name>/`
 only when it has finished, so an interrupted run leaves nothing the report could mistake for
-a result; the same command skips finished runs and restarts unfinished ones from step 0
-(SB3's replay buffer is not checkpointed).
+a result. The same command skips finished runs and resumes unfinished ones from their last
+checkpoint (`--checkpoint-every`, default 10,000 steps; 0: none, restart from step 0).
+
+A checkpoint is taken in SB3's callback of step N, after that step's evaluation and log
+rows: SB3 has then collected N - 1 transitions into its buffer and made the updates of
+those, so the checkpoint holds N - 1 steps (the networks, the three optimizers, the log
+temperature, the filled part of the replay buffer, and the torch, numpy, python and
+action-space random states). As in our runs, the resumed run starts a new training episode
+(reset seed `train_reset_seed(seed, N - 1)`); it collects step N again and keeps the rows
+already logged through step N, so eval.csv and train.csv lose and repeat no row.
+provenance.json records each attempt and the step it started from; timing.json's wall_s
+adds up the attempts.
 
 SB3 is an optional extra: pip install -c constraints-cpu.txt -e ".[bench]".
 """
@@ -40,6 +50,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 ALGO = "sb3_sac"
+REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 DEFAULT_ENVS = ("Hopper-v5", "HalfCheetah-v5")
 
 
@@ -71,8 +82,78 @@ class SB3Actor:
         return action.reshape(1, 1, -1)
 
 
-def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
-    """One SB3 run, written into `out` (SPEC section 7 files)."""
+class SB3Replay:
+    """The filled part of SB3's replay buffer, saved and loaded where
+    `cprl.train.write_checkpoint` puts a buffer (SB3's own `save_replay_buffer` pickles all
+    1M preallocated rows: 2.8 GB on Humanoid)."""
+
+    def __init__(self, replay):
+        self.replay = replay
+
+    def save(self, folder: Path) -> None:
+        import numpy as np
+
+        n = self.replay.buffer_size if self.replay.full else self.replay.pos
+        folder.mkdir(parents=True)
+        np.savez(folder / "replay.npz", pos=self.replay.pos, full=self.replay.full,
+                 **{name: getattr(self.replay, name)[:n] for name in REPLAY_ARRAYS})
+
+    def load(self, folder: Path) -> None:
+        import numpy as np
+
+        with np.load(folder / "replay.npz") as saved:
+            for name in REPLAY_ARRAYS:
+                getattr(self.replay, name)[:len(saved[name])] = saved[name]
+            self.replay.pos, self.replay.full = int(saved["pos"]), bool(saved["full"])
+
+
+def checkpoint_state(model, collected: int, logged_through: int, wall_s: float) -> dict:
+    """Everything but the replay buffer, as tensors and plain values (torch.load with
+    weights_only=True reads it)."""
+    import random
+
+    import numpy as np
+    import torch
+
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"collected": collected, "logged_through": logged_through, "wall_s": wall_s,
+            "n_updates": model._n_updates, "episode_num": model._episode_num,
+            "policy": model.policy.state_dict(),
+            "actor_optimizer": model.actor.optimizer.state_dict(),
+            "critic_optimizer": model.critic.optimizer.state_dict(),
+            "ent_coef_optimizer": model.ent_coef_optimizer.state_dict(),
+            "log_ent_coef": model.log_ent_coef.detach().clone(),
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
+            "python_rng": random.getstate(),
+            "action_space_rng": model.action_space.np_random.bit_generator.state}
+
+
+def restore_state(model, state: dict) -> None:
+    """The inverse of `checkpoint_state`, onto a model built with the same settings."""
+    import random
+
+    import numpy as np
+    import torch
+
+    model.policy.load_state_dict(state["policy"])
+    model.actor.optimizer.load_state_dict(state["actor_optimizer"])
+    model.critic.optimizer.load_state_dict(state["critic_optimizer"])
+    model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(state["log_ent_coef"])
+    model.num_timesteps = state["collected"]
+    model._n_updates, model._episode_num = state["n_updates"], state["episode_num"]
+    torch.set_rng_state(state["torch_rng"])
+    name, keys, pos, has_gauss, cached = state["numpy_rng"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    random.setstate(state["python_rng"])
+    model.action_space.np_random.bit_generator.state = state["action_space_rng"]
+
+
+def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> float:
+    """One SB3 run, written into `out` (SPEC section 7 files), resumed from out/checkpoint
+    when there is one. Returns the wall seconds of all its attempts."""
     import numpy as np
     import stable_baselines3
     import torch
@@ -82,8 +163,17 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
     from cprl import provenance
     from cprl.envs import make_env
     from cprl.logger import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, ScalarEvents, write_atomic
-    from cprl.train import ActionScale, _save_npz, evaluate
+    from cprl.train import (
+        CHECKPOINT_FILE,
+        ActionScale,
+        _save_npz,
+        evaluate,
+        recover_checkpoint,
+        train_reset_seed,
+        write_checkpoint,
+    )
 
+    start_time = time.perf_counter()
     torch.set_num_threads(args.threads)
     torch.manual_seed(seed)
     settings = sb3_settings(args)
@@ -96,17 +186,31 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
               "reference": True, "implementation": "stable-baselines3",
               "sb3_version": stable_baselines3.__version__, "torch_version": torch.__version__,
               "target_entropy": -float(act_dim), "threads": args.threads, "sb3": settings}
-    out.mkdir(parents=True)
-    write_atomic(out / "config.json", json.dumps(config, indent=2) + "\n")
-    # A reference run restarts from step 0, so it has one attempt.
-    provenance.record(out, provenance.attempt(torch.get_num_threads(), "cpu", 0,
+    checkpoint_dir = out / "checkpoint"
+    recover_checkpoint(checkpoint_dir)
+    saved = None
+    if (checkpoint_dir / CHECKPOINT_FILE).exists():
+        saved = torch.load(checkpoint_dir / CHECKPOINT_FILE, weights_only=True)
+        before = json.loads((out / "config.json").read_text())
+        changed = sorted(k for k in set(config) | set(before)
+                         if k != "threads" and config.get(k) != before.get(k))
+        if changed:
+            raise SystemExit(f"sb3_reference: error: {out}: the checkpoint was made with other "
+                             f"settings ({', '.join(changed)}); delete the folder to start over")
+    else:  # a new run, or one killed before its first checkpoint: start over
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        write_atomic(out / "config.json", json.dumps(config, indent=2) + "\n")
+    collected = saved["collected"] if saved else 0
+    logged_through = saved["logged_through"] if saved else 0
+    provenance.record(out, provenance.attempt(torch.get_num_threads(), "cpu", collected,
                                               extra_packages=("stable-baselines3",)),
-                      fresh=True)
+                      fresh=saved is None)
     tb = ScalarEvents(out / "tb") if args.tensorboard else None  # the CSV rows, as our runs
     eval_log = CsvLog(out / "eval.csv", EVAL_COLUMNS, tb)
     train_log = CsvLog(out / "train.csv", TRAIN_COLUMNS, tb)
-    eval_log.start()
-    train_log.start()
+    for log in (eval_log, train_log):
+        log.resume(logged_through) if saved else log.start()
 
     model = SAC(settings["policy"], train_env, learning_rate=settings["learning_rate"],
                 buffer_size=settings["buffer_size"], learning_starts=args.learning_starts,
@@ -115,6 +219,11 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
                 target_entropy="auto", target_update_interval=1,
                 policy_kwargs={"net_arch": settings["net_arch"]}, seed=seed, device="cpu",
                 verbose=0)
+    replay = SB3Replay(model.replay_buffer)
+    if saved:
+        restore_state(model, saved)
+        replay.load(checkpoint_dir / "buffer")
+        model.env.seed(train_reset_seed(seed, collected))  # learn() resets: a new episode
     scale = ActionScale(eval_env.action_space)
     eval_cfg = SimpleNamespace(eval_episodes=args.eval_episodes)
     actor = SB3Actor(model, seed)
@@ -125,10 +234,12 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
         def _on_training_start(self) -> None:
             self.sums: dict[str, float] = {}
             self.n = 0
-            self.t0, self.step0 = time.perf_counter(), 0
+            self.t0, self.step0 = time.perf_counter(), collected
 
         def _on_step(self) -> bool:
             step = self.num_timesteps
+            if step <= logged_through:  # a resumed run's step N: its rows are kept
+                return True
             # SB3 records the last update's means here; this step's update runs after it.
             values = self.model.logger.name_to_value
             if "train/critic_loss" in values:
@@ -154,16 +265,25 @@ def train_one(env_id: str, seed: int, steps: int, out: Path, args) -> None:
                 _save_npz(out / "trajectories.npz", trajectories[0])
                 print(f"{out.name}: step {step:,} return {rows[0]['return_mean']:.1f}",
                       file=sys.stderr, flush=True)
+            if args.checkpoint_every and step % args.checkpoint_every == 0 and step < steps:
+                # This step's transition is stored, and its update made, after this callback.
+                assert self.model.replay_buffer.pos == step - 1 or self.model.replay_buffer.full
+                wall = prior_wall + time.perf_counter() - start_time
+                write_checkpoint(checkpoint_dir, checkpoint_state(self.model, step - 1, step,
+                                                                  wall), replay)
             return True
 
+    prior_wall = saved["wall_s"] if saved else 0.0
     try:
-        model.learn(total_timesteps=steps, callback=Harness(), log_interval=None,
-                    progress_bar=False)
+        model.learn(total_timesteps=steps - collected, callback=Harness(), log_interval=None,
+                    reset_num_timesteps=saved is None, progress_bar=False)
     finally:
         eval_log.close()
         train_log.close()
         train_env.close()
         eval_env.close()
+    shutil.rmtree(checkpoint_dir, ignore_errors=True)  # finished: the buffer is not needed
+    return prior_wall + time.perf_counter() - start_time
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -175,6 +295,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--log-every", type=int, default=1_000)
+    p.add_argument("--checkpoint-every", type=int, default=10_000,
+                   help="steps between checkpoints (a multiple of --eval-every keeps the "
+                        "kept rows whole); 0: none")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false",
@@ -198,12 +321,10 @@ def main(argv: list[str] | None = None) -> int:
         env_id, seed = args.worker[0], int(args.worker[1])
         final = args.out / run_name(env_id, seed)
         partial = args.out / f".{final.name}.partial"
-        shutil.rmtree(partial, ignore_errors=True)
-        start = time.perf_counter()
-        train_one(env_id, seed, args.steps, partial, args)
+        wall_s = train_one(env_id, seed, args.steps, partial, args)
         # Not in config.json: it differs between seeds and would read as a grid key.
         (partial / "timing.json").write_text(json.dumps(
-            {"wall_s": round(time.perf_counter() - start, 1), "threads": args.threads}) + "\n")
+            {"wall_s": round(wall_s, 1), "threads": args.threads}) + "\n")
         partial.rename(final)
         return 0
 
@@ -220,9 +341,12 @@ def main(argv: list[str] | None = None) -> int:
     todo = [(e, s) for e in args.envs for s in args.seeds
             if not (args.out / run_name(e, s) / "eval.csv").exists()]
     done = len(args.envs) * len(args.seeds) - len(todo)
-    print(f"sb3_reference: {len(todo)} run(s) to train, {done} finished earlier -> {args.out}",
-          file=sys.stderr)
+    resumed = sum((args.out / f".{run_name(e, s)}.partial" / "checkpoint").exists()
+                  for e, s in todo)
+    print(f"sb3_reference: {len(todo)} run(s) to train ({resumed} from a checkpoint), "
+          f"{done} finished earlier -> {args.out}", file=sys.stderr)
     forward = ["--steps", args.steps, "--learning-starts", args.learning_starts,
+               "--checkpoint-every", args.checkpoint_every,
                "--eval-every", args.eval_every, "--eval-episodes", args.eval_episodes,
                "--log-every", args.log_every, "--threads", args.threads, "--out", args.out,
                "--env-kwargs", json.dumps(args.env_kwargs),
