@@ -236,10 +236,11 @@ def _sb3_reference():
 
 def test_sb3_reference_run_writes_the_same_events(tmp_path):
     ref = _sb3_reference()
-    run = tmp_path / "sb3"
-    args = SimpleNamespace(learning_starts=100, eval_every=100, eval_episodes=2, log_every=50,
-                           threads=1, tensorboard=True, env_kwargs={})
-    ref.train_one(ENV, 0, 200, run, args)
+    # Through the script's own parser, so a new option cannot leave this test's arguments behind.
+    assert ref.main(["--worker", ENV, "0", "--steps", "200", "--learning-starts", "100",
+                     "--eval-every", "100", "--eval-episodes", "2", "--log-every", "50",
+                     "--out", str(tmp_path)]) == 0
+    run = tmp_path / ref.run_name(ENV, 0)
     events = assert_events_match_csvs(run)
     assert {"eval/return_mean", "train/critic_loss", "train/entropy_coef"} <= set(events)
     assert "train/kl" not in events  # an empty column has no scalars
