@@ -28,10 +28,10 @@ step, and writes one still strip per method into `figures/` (beside Fig. D4):
   under the stored action), so short cycles (HalfCheetah: a few control steps) still get 8
   distinct frames.
 - **Cache.** Rendered frames are cached in `report/.video-cache/`, keyed by a SHA-256 of the
-  run's `trajectories.npz`, the episode, these options, the render settings and the MuJoCo
-  and Gymnasium versions; encoded animations likewise by their panels. The report is built
-  in a temporary folder, so the cache is read from the previous report folder and the
-  entries used are written into the new one: a rerun renders again only what changed.
+  run's `trajectories.npz`, the episode, these options, the camera, the render settings and
+  the MuJoCo and Gymnasium versions; encoded animations likewise by their panels. The report
+  is built in a temporary folder, so the cache is read from the previous report folder and
+  the entries used are written into the new one: a rerun renders again only what changed.
 - **No rendering.** Where no off-screen GL context can be made, one note says so and the
   rest of the report is built. `cprl-report --no-video` skips all of this.
 """
@@ -368,7 +368,7 @@ def _panel_for(algo: str, runs: list[Run], finals, env, renderers: dict, env_id:
             returns = rd.episode_returns(run.trajectories)
             episode = median_index(list(returns))
             key = _key(CACHE_VERSION, _hash_file(run.trajectories), episode, env_id,
-                       asdict(options), _versions())
+                       asdict(options), rd.default_camera(env), _versions())
             cached = cache.get(key + ".npz")
             meta = None
             if cached is not None:

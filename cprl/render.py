@@ -15,7 +15,8 @@ in a headless MuJoCo env and writes it as a video:
    so drawing can never disturb the replay. Frame t (t = 1..T) is the state after action t:
    the file holds exactly T frames. The camera tracks the robot's root body (MuJoCo's
    tracking camera on `cprl.envs.root_body_id`), at the task's own distance and elevation
-   from Gymnasium's `default_camera_config`. A small caption gives the method (config.json
+   from Gymnasium's `default_camera_config` (where it sets no distance, as on Swimmer-v5,
+   two robot spans away: `default_camera`). A small caption gives the method (config.json
    `algo`), the task, the step, the running return and the running energy (the energy
    meter's `info["energy"]`, J).
 3. **Encode** by extension through imageio: `.mp4` (H.264, imageio-ffmpeg's libx264,
@@ -340,11 +341,31 @@ def _unavailable(backend: str, err: BaseException) -> str:
                      f"{type(err).__name__}: {err}{hint}", 400)
 
 
+# Where a task's Gymnasium camera sets no distance (Swimmer-v5), the camera stands this many
+# robot spans away: about the ratio of the tasks that set one (Ant 4 m, Humanoid 4 m, Hopper 3 m).
+# MuJoCo's own default, 1.5 x the model's extent, counts the floor and leaves Swimmer a speck.
+SPANS_AWAY = 2.0
+
+
+def robot_span(model: mujoco.MjModel) -> float:
+    """The robot's size at its initial pose (m): the farthest pair of its geoms' bounding
+    spheres, over the geoms of every body but the world (the floor)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    robot = np.flatnonzero(model.geom_bodyid != 0)
+    centres, radii = data.geom_xpos[robot], model.geom_rbound[robot]
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1) + radii[:, None] + radii[None]
+    return float(gaps.max())
+
+
 def default_camera(env) -> dict:
-    """Distance, elevation and azimuth of the task's Gymnasium camera, where it has one."""
+    """Distance, elevation and azimuth of the task's Gymnasium camera, where it has one; a
+    distance of `SPANS_AWAY` robot spans where it sets none."""
     renderer = getattr(env.unwrapped, "mujoco_renderer", None)
     config = dict(getattr(renderer, "default_cam_config", None) or {})
-    return {k: float(config[k]) for k in ("distance", "elevation", "azimuth") if k in config}
+    camera = {k: float(config[k]) for k in ("distance", "elevation", "azimuth") if k in config}
+    camera.setdefault("distance", SPANS_AWAY * robot_span(env.unwrapped.model))
+    return camera
 
 
 class Renderer:

@@ -111,6 +111,25 @@ def test_camera_tracks_the_root_body(needs_rendering):
     env.close()
 
 
+def test_camera_distance_where_gymnasium_sets_none():
+    """Swimmer-v5's Gymnasium camera sets no distance: the camera stands two robot spans away
+    (its three 1 m links, end to end, plus the capsules' ends), not at MuJoCo's 1.5 x the
+    model's extent (which counts the floor). Tasks that set one keep theirs."""
+    swimmer = make_env("Swimmer-v5")
+    model = swimmer.unwrapped.model
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    robot = [g for g in range(model.ngeom) if model.geom_bodyid[g] != 0]
+    by_hand = max(np.linalg.norm(data.geom_xpos[i] - data.geom_xpos[j])
+                  + model.geom_rbound[i] + model.geom_rbound[j] for i in robot for j in robot)
+    assert 3.0 < by_hand < 3.5
+    assert rd.robot_span(model) == pytest.approx(by_hand)
+    assert rd.default_camera(swimmer)["distance"] == pytest.approx(rd.SPANS_AWAY * by_hand)
+    assert rd.default_camera(swimmer)["distance"] < 1.5 * model.stat.extent  # MuJoCo default
+    assert rd.default_camera(make_env("Ant-v5"))["distance"] == 4.0  # Ant-v5's own
+    swimmer.close()
+
+
 # ----------------------------------------------------------------------------- damage
 
 def tamper(src: Path, dst: Path, change) -> Path:
