@@ -126,8 +126,10 @@ def test_camera_distance_where_gymnasium_sets_none():
     assert rd.robot_span(model) == pytest.approx(by_hand)
     assert rd.default_camera(swimmer)["distance"] == pytest.approx(rd.SPANS_AWAY * by_hand)
     assert rd.default_camera(swimmer)["distance"] < 1.5 * model.stat.extent  # MuJoCo default
-    assert rd.default_camera(make_env("Ant-v5"))["distance"] == 4.0  # Ant-v5's own
+    ant = make_env("Ant-v5")
+    assert rd.default_camera(ant)["distance"] == 4.0  # Ant-v5's own
     swimmer.close()
+    ant.close()
 
 
 # ----------------------------------------------------------------------------- damage
