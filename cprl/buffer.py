@@ -53,7 +53,7 @@ class ReplayBuffer:
         if capacity < 2:
             raise ValueError("buffer_size must be >= 2")
         self.k, self.capacity, self.obs_dim, self.act_dim = n_seeds, capacity, obs_dim, act_dim
-        self.device = device
+        self.device = torch.device(device)
         k, c = n_seeds, capacity
         self.obs = torch.empty(k, c, obs_dim, dtype=torch.float32)
         self.action = torch.empty(k, c, act_dim, dtype=torch.float32)
@@ -126,36 +126,35 @@ class ReplayBuffer:
 
     def sample_slots(self, batch_size: int, streams: SeedStreams) -> torch.Tensor:
         """[K, B] slot indices, uniform over sampleable transitions, from each seed's stream."""
-        offsets = streams.integers(len(self), batch_size).cpu()
-        return (self.oldest_slot() + offsets) % self.capacity
+        offsets = streams.integers(len(self), batch_size).cpu().numpy()
+        return torch.from_numpy((self.oldest_slot() + offsets) % self.capacity)
 
     def sample(self, batch_size: int, streams: SeedStreams) -> Batch:
         slots = self.sample_slots(batch_size, streams)
         return self.gather(slots)
 
     def gather(self, slots: torch.Tensor) -> Batch:
-        k, c = self.k, self.capacity
-        rows = slots + (torch.arange(k) * c).unsqueeze(1)  # flat [K*C] indices
-        flat_rows = rows.reshape(-1)
-        obs_flat = self.obs.view(k * c, self.obs_dim)
-        cur = obs_flat.index_select(0, flat_rows)
-        nxt_rows = (slots + 1) % c + (torch.arange(k) * c).unsqueeze(1)
-        nxt = obs_flat.index_select(0, nxt_rows.reshape(-1))
-        ended = self.ended.view(-1).index_select(0, flat_rows)
-        if bool(ended.any()):
-            ref = self.final_ref.view(-1).index_select(0, flat_rows) % self.final_obs.shape[0]
-            finals = self.final_obs.index_select(0, ref)
-            nxt = torch.where(ended.unsqueeze(-1), finals, nxt)
-        b = slots.shape[1]
-        obs_pair = torch.cat([cur.view(k, b, -1), nxt.view(k, b, -1)], 1)
-        to = {"device": self.device, "non_blocking": True}
-        return Batch(
-            obs_pair=obs_pair.to(**to),
-            action=self.action.view(k * c, -1).index_select(0, flat_rows).view(k, b, -1).to(**to),
-            reward=self.reward.view(-1).index_select(0, flat_rows).view(k, b).to(**to),
-            terminated=self.terminated.view(-1).index_select(0, flat_rows).view(k, b).to(**to),
-            extras={"slots": slots},
-        )
+        """The transitions in `slots` [K, B]. Indexed through the numpy views: a dozen torch
+        ops here cost about 0.3 ms per batch (their dispatch), the numpy ones a tenth."""
+        view, b = self._np, slots.shape[1]
+        s = slots.numpy()
+        seed = np.arange(self.k)[:, None]
+        obs_pair = np.empty((self.k, 2 * b, self.obs_dim), dtype=np.float32)
+        obs_pair[:, :b] = view["obs"][seed, s]
+        obs_pair[:, b:] = view["obs"][seed, (s + 1) % self.capacity]  # s' = the next slot's s
+        ended = view["ended"][seed, s]
+        if ended.any():  # s' of an episode's last transition: its stored final observation
+            ring = self.final_obs.numpy()
+            ref = view["final_ref"][seed, s][ended] % ring.shape[0]
+            obs_pair[:, b:][ended] = ring[ref]
+        parts = (obs_pair, view["action"][seed, s], view["reward"][seed, s],
+                 view["terminated"][seed, s])
+        obs_pair, action, reward, terminated = (torch.from_numpy(x) for x in parts)
+        if self.device.type != "cpu":
+            obs_pair, action, reward, terminated = (
+                x.to(self.device, non_blocking=True)
+                for x in (obs_pair, action, reward, terminated))
+        return Batch(obs_pair, action, reward, terminated, extras={"slots": slots})
 
     def action_history(self, slots: torch.Tensor,
                        window: int) -> tuple[torch.Tensor, torch.Tensor]:

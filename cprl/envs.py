@@ -175,6 +175,12 @@ class EnergyMeter(gym.Wrapper):
         # the env itself reads at its next step (e.g. Ant's get_body_com), so obs would differ.
         self._scratch = mujoco.MjData(self._model)
         self._energy = 0.0
+        # Power of each substep, one row per substep, summed once per env step.
+        self._power = np.empty((base.frame_skip, self._model.nu))
+        # mj_step, taken apart below, is checks + mj_forward + the integrator; with the
+        # forward/inverse comparison on it does more, so keep the whole mj_step then.
+        self._split_rk4 = self._rk4 and not (self._model.opt.enableflags
+                                            & mujoco.mjtEnableBit.mjENBL_FWDINV)
         # The instance attribute shadows MujocoEnv._step_mujoco_simulation for this env only.
         base._step_mujoco_simulation = self._step_metered
 
@@ -182,19 +188,27 @@ class EnergyMeter(gym.Wrapper):
         """Gymnasium's `_step_mujoco_simulation`, one substep at a time, metering each one."""
         model, data = self._model, self._data
         data.ctrl[:] = ctrl
-        energy = 0.0
-        for _ in range(n_frames):
-            if self._rk4:
-                # Fresh start-of-substep fields. mj_forward only recomputes derived quantities
-                # from the state, exactly as mj_step's own first stage does.
+        power = self._power if n_frames == self._power.shape[0] else np.empty((n_frames,
+                                                                              model.nu))
+        for i in range(n_frames):
+            if self._split_rk4:
+                # mj_step under RK4 is exactly these calls: its first RK stage is mj_forward
+                # at the substep's start, whose forces and velocities are the ones metered.
+                mujoco.mj_checkPos(model, data)
+                mujoco.mj_checkVel(model, data)
                 mujoco.mj_forward(model, data)
-                energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum())
+                mujoco.mj_checkAcc(model, data)
+                np.multiply(data.actuator_force, data.actuator_velocity, out=power[i])
+                mujoco.mj_RungeKutta(model, data, 4)
+            elif self._rk4:
+                mujoco.mj_forward(model, data)  # fresh start-of-substep fields
+                np.multiply(data.actuator_force, data.actuator_velocity, out=power[i])
                 mujoco.mj_step(model, data)
             else:
                 # mj_step's single forward pass is the substep's start: read it afterwards.
                 mujoco.mj_step(model, data)
-                energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum())
-        self._energy += energy * model.opt.timestep
+                np.multiply(data.actuator_force, data.actuator_velocity, out=power[i])
+        self._energy += float(np.abs(power).sum()) * model.opt.timestep
         # As in Gymnasium: force quantities like cfrc_ext that some observations use.
         mujoco.mj_rnePostConstraint(model, data)
 

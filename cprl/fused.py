@@ -22,10 +22,17 @@ a checkpoint of either path resumes in the other.
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
+import hashlib
+import inspect
 import json
 import math
 import os
+import platform
+import sys
+import warnings
+from pathlib import Path
 
 import torch
 from torch.func import functional_call, grad, vjp
@@ -131,6 +138,55 @@ def collector_paused():
         gc.freeze()
 
 
+# Config keys that cannot change the traced graph: they are read outside it (run length,
+# logging, learning rates, which go in through `adam_scalars`, initial values) or reach it
+# only as shapes (the env, through obs_dim and act_dim; the seeds, through K).
+OUTSIDE_THE_GRAPH = ("env", "env_kwargs", "seed", "seeds", "steps", "learning_starts",
+                     "buffer_size", "updates_per_step", "critic_lr", "actor_lr",
+                     "temperature_lr", "dual_lr", "init_temperature", "dual_init",
+                     "eval_every", "eval_episodes", "log_every", "checkpoint_every", "threads",
+                     "tensorboard", "fused_update")
+
+
+def _source_digest(agent) -> str:
+    """The source of the cprl package and of every class the agent is made of: an edit to
+    any equation gives a new key."""
+    files = {Path(__file__).resolve().parent}
+    for cls in type(agent).__mro__:
+        path = inspect.getsourcefile(cls) if cls.__module__ not in ("builtins",) else None
+        if path and "torch" not in Path(path).parts:
+            files.add(Path(path).resolve())
+    digest = hashlib.sha256()
+    for entry in sorted(files):
+        for path in sorted(entry.rglob("*.py")) if entry.is_dir() else [entry]:
+            digest.update(str(path.name).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def precompile_key(agent, layout) -> str:
+    """What the compiled step depends on: the method, its graph's config constants, the
+    sizes, the batch layout, the thread count Inductor's kernels are built for, the CPU's
+    instruction sets, and the versions and sources of everything in it."""
+    from torch._inductor import cpu_vec_isa
+
+    cfg = {k: v for k, v in agent.cfg.to_dict().items() if k not in OUTSIDE_THE_GRAPH}
+    what = {"method": f"{type(agent).__module__}.{type(agent).__qualname__}", "config": cfg,
+            "obs_dim": agent.obs_dim, "act_dim": agent.act_dim, "seeds": agent.n_seeds,
+            "target_entropy": agent.target_entropy,
+            "layout": [[list(shape), list(stride)] for shape, stride in layout],
+            "threads": torch.get_num_threads(), "cpu_isa": sorted(cpu_vec_isa.x86_isa_checker()),
+            "machine": platform.machine(), "torch": torch.__version__,
+            "python": sys.version, "sources": _source_digest(agent)}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def precompiled_path(key: str) -> Path:
+    """Beside Inductor's own cache (TORCHINDUCTOR_CACHE_DIR): deleting it deletes these."""
+    from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+    return Path(cache_dir()) / "cprl_precompiled" / f"{key[:32]}.bin"
+
+
 class FusedUpdate:
     def __init__(self, agent, representation_type):
         # representation_type: sac.py's Representation, handed in (sac.py imports this file)
@@ -157,24 +213,74 @@ class FusedUpdate:
         with collector_paused():  # torch.compile imports Dynamo and Inductor
             self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
             settle_vec_isa_probe()
-        self.compiled_for = None  # the batch layout the guards were last checked on
+        self.runners = {}  # batch layout -> the step to call, ready (see `_runner`)
 
     def update(self, batch: Batch, streams: SeedStreams) -> dict[str, torch.Tensor]:
         b = batch.action.shape[1]
         noise = [streams.normal(*shape) for shape in self.agent.update_noise_shapes(b)]
         inputs = (batch.obs_pair, batch.action, batch.reward, batch.terminated)
         args = (*self.state, *inputs, noise, self._adam_scalars())
-        layout = tuple((x.shape, x.stride()) for x in inputs)
-        if layout != self.compiled_for:  # (re)compiles: every guard is built and checked
-            self.compiled_for = layout
+        layout = tuple((tuple(x.shape), tuple(x.stride())) for x in inputs)
+        runner = self.runners.get(layout)
+        if runner is None:  # the first batch of this layout: load or compile its graph
             with collector_paused():
-                metrics = self.compiled(*args)
-            return metrics
-        # Later calls see the same tensors (the state shares the parameters' storage) and
-        # batches of the layout checked above, so the guards of ~100 tensor arguments
-        # (about 0.5 ms per update) are skipped; only those that tell graphs apart still run.
-        with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
-            return self.compiled(*args)
+                runner = self.runners[layout] = self._runner(layout, args)
+                return runner(*args)
+        return runner(*args)
+
+    def _runner(self, layout, args):
+        """The compiled step for this batch layout, from the precompiled file that an earlier
+        process saved, or compiled now and saved for the next one.
+
+        Dynamo's tracing of the step is most of a warm start (the graph's kernels come from
+        Inductor's cache, the trace does not): a precompiled step (torch's `aot_compile`)
+        skips it. The file's name is `precompile_key`, so any change to what the graph is
+        built from (method, config constants, sizes, versions, sources, threads, CPU) misses
+        it and compiles afresh. Its guards are checked on the first call. Where precompiling
+        fails, torch.compile's own path runs, as before it existed."""
+        if os.environ.get("CPRL_PRECOMPILED", "1") != "0":
+            try:
+                return self._precompiled_runner(layout, args)
+            except Exception as err:  # noqa: BLE001 - an experimental torch API: fall back
+                warnings.warn(f"cprl: no precompiled fused update ({type(err).__name__}: "
+                              f"{err}); using torch.compile", stacklevel=3)
+
+        first_call = True
+
+        def runner(*call_args):
+            nonlocal first_call
+            if first_call:  # builds and checks every guard
+                first_call = False
+                return self.compiled(*call_args)
+            # Later calls see the same tensors (the state shares the parameters' storage) and
+            # batches of this layout, so the guards of ~100 tensor arguments (about 0.5 ms
+            # per update) are skipped; only those that tell graphs apart still run.
+            with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+                return self.compiled(*call_args)
+        return runner
+
+    def _precompiled_runner(self, layout, args):
+        from torch._guards import TracingContext, tracing
+
+        path = precompiled_path(precompile_key(self.agent, layout))
+        if path.exists():
+            # Unpickling the guards installs one (torch 2.13's ImportSource), which needs a
+            # tracing context: an empty one, thrown away.
+            with open(path, "rb") as f, tracing(TracingContext(None)):
+                step = torch.compiler.load_compiled_function(f, f_globals=globals())
+            if not step.guard_check(self, *args):
+                raise RuntimeError(f"the guards of {path} reject this batch")
+        else:
+            step = self.compiled.aot_compile((args, {}))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            step.save_compiled_function(str(path))  # written whole, then renamed
+        step.disable_guard_check()  # checked above; the same tensors from here on
+        return functools.partial(step, self)
+
+    def __getstate__(self):
+        # A precompiled step's guards keep a pickled copy of what they read (this object
+        # among it); the loaded steps themselves cannot be pickled and are not read.
+        return {**self.__dict__, "runners": {}}
 
     def _adam_scalars(self) -> torch.Tensor:
         """Every optimizer group's (step size, sqrt(bias2)) for this update, one tensor."""

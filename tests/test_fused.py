@@ -16,6 +16,7 @@ so an xdist worker compiles each (method, K) once.
 from __future__ import annotations
 
 import json
+import warnings
 
 import pytest
 import torch
@@ -24,7 +25,8 @@ from cprl.agents.sac import SAC
 from cprl.buffer import Batch
 from cprl.config import Config
 from cprl.errors import ConfigError
-from cprl.fused import GivenNoise, adam_, adam_scalars
+from cprl import fused as fused_module
+from cprl.fused import GivenNoise, adam_, adam_scalars, precompile_key
 from cprl.optim import LeanAdam
 from cprl.registry import get, make_config
 from cprl.rng import SeedStreams
@@ -339,3 +341,65 @@ def test_the_traced_graph_does_not_depend_on_the_processes_hash_salt():
         assert in_graph == agent_order == ["log_alpha", "log_beta"]
         orders.append(in_graph)
     assert orders[0] == orders[1]
+
+
+class _NotCompiled:
+    """Stands in for torch.compile's wrapper where a step must come from its file."""
+
+    def __call__(self, *args):
+        raise AssertionError("compiled, where the precompiled step should have been loaded")
+
+    def aot_compile(self, *args):
+        raise AssertionError("compiled, where the precompiled step should have been loaded")
+
+
+@pytest.mark.xdist_group("fused")
+def test_a_later_process_loads_the_precompiled_step_and_computes_the_same(tmp_path,
+                                                                          monkeypatch):
+    monkeypatch.setattr(fused_module, "precompiled_path",
+                        lambda key: tmp_path / f"{key[:32]}.bin")
+    _, first = agents("cprl", 1)
+    _, second = agents("cprl", 1)
+    second.load_state_dict(first.state_dict())
+    data = batches(1, 30)
+    streams_1, streams_2 = SeedStreams([0], CPU), SeedStreams([0], CPU)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="cprl: no precompiled")  # the fallback
+        for batch in data:
+            first.update(batch, streams_1)  # compiles and saves the step
+        assert len(list(tmp_path.glob("*.bin"))) == 1
+        second.fused.compiled = _NotCompiled()  # as a new process: only the file
+        for batch in data:
+            metrics = second.update(batch, streams_2)
+    for (name, p), q in zip(first.named_parameters(), second.parameters(), strict=True):
+        assert torch.equal(p, q), name  # the same kernels: bit for bit
+    assert set(metrics) >= {"critic_loss", "actor_loss", "kl", "nce"}
+
+    # A file that does not load is reported, and torch.compile's own path runs instead.
+    (path,) = tmp_path.glob("*.bin")
+    path.write_bytes(b"not a compiled function")
+    _, third = agents("cprl", 1)
+    third.load_state_dict(second.state_dict())
+    with pytest.warns(UserWarning, match="no precompiled fused update"):
+        third.update(data[0], SeedStreams([0], CPU))
+    assert all(torch.isfinite(p).all() for p in third.parameters())
+
+
+def test_the_precompile_key_changes_with_the_graphs_constants_only():
+    layout = (((1, 16, 11), (176, 11, 1)),)
+
+    def key(algo="sac", **overrides):
+        cfg = make_config(algo, "Hopper-v5", 0, 1000, {"hidden_size": HIDDEN, **overrides,
+                                                       "fused_update": True})
+        return precompile_key(get(algo)(cfg, OBS, ACT, [cfg.seed], CPU), layout)
+
+    base = key()
+    # read outside the graph: run length, learning rates (Adam's scalars are inputs), seed
+    assert key(steps=5000) == key(critic_lr=1e-3) == key(seed=7) == base
+    # constants or sizes of the graph
+    for changed in (key(gamma=0.98), key(tau=0.01), key(hidden_size=HIDDEN * 2),
+                    key("cprl"), key(reward_scale=1.0)):
+        assert changed != base
+    assert precompile_key(get("sac")(make_config("sac", "Hopper-v5", 0, 1000, {
+        "hidden_size": HIDDEN, "fused_update": True}), OBS, ACT, [0], CPU),
+        (((1, 32, 11), (352, 11, 1)),)) != base  # another batch layout
