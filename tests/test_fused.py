@@ -21,11 +21,11 @@ import warnings
 import pytest
 import torch
 
+from cprl import fused as fused_module
 from cprl.agents.sac import SAC
 from cprl.buffer import Batch
 from cprl.config import Config
 from cprl.errors import ConfigError
-from cprl import fused as fused_module
 from cprl.fused import GivenNoise, adam_, adam_scalars, precompile_key
 from cprl.optim import LeanAdam
 from cprl.registry import get, make_config
