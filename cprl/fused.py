@@ -166,7 +166,9 @@ def _source_digest(agent) -> str:
 def precompile_key(agent, layout) -> str:
     """What the compiled step depends on: the method, its graph's config constants, the
     sizes, the batch layout, the thread count Inductor's kernels are built for, the CPU's
-    instruction sets, and the versions and sources of everything in it."""
+    instruction sets, Inductor's settings, and the versions and sources of everything in
+    it."""
+    import torch._inductor.config as inductor_config
     from torch._inductor import cpu_vec_isa
 
     cfg = {k: v for k, v in agent.cfg.to_dict().items() if k not in OUTSIDE_THE_GRAPH}
@@ -175,6 +177,7 @@ def precompile_key(agent, layout) -> str:
             "target_entropy": agent.target_entropy,
             "layout": [[list(shape), list(stride)] for shape, stride in layout],
             "threads": torch.get_num_threads(), "cpu_isa": sorted(cpu_vec_isa.x86_isa_checker()),
+            "inductor": inductor_config.save_config_portable(),
             "machine": platform.machine(), "torch": torch.__version__,
             "python": sys.version, "sources": _source_digest(agent)}
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()

@@ -279,25 +279,36 @@ class _Run:
 
 class _UpdateStats:
     """The update metrics summed between two train.csv rows, and the env steps per second of
-    that interval."""
+    that interval. Each update's metrics are kept as they come and summed in blocks: one add
+    per metric per update was a few percent of a fused sac step."""
+
+    FOLD_EVERY = 256  # updates held before they are summed (bounds the memory they take)
 
     def __init__(self, run: _Run, step: int):
-        self.run, self.sums, self.n_updates = run, {}, 0
+        self.run, self.sums, self.pending, self.n_updates = run, {}, [], 0
         self.interval_start, self.interval_step = time.perf_counter(), step
 
     def add(self, metrics: dict[str, torch.Tensor]) -> None:
-        for name, value in metrics.items():
-            if name in self.sums:
-                self.sums[name].add_(value)
-            else:
-                self.sums[name] = value.clone()
-        self.n_updates += 1
+        self.pending.append(metrics)
+        if len(self.pending) >= self.FOLD_EVERY:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self.pending:
+            return
+        for name in self.pending[0]:
+            block = torch.stack([m[name] for m in self.pending]).sum(0)
+            self.sums[name] = self.sums[name] + block if name in self.sums else block
+        self.n_updates += len(self.pending)
+        self.pending = []
 
     def check_finite(self, step: int) -> None:
+        self._fold()
         if self.sums:
             _check_finite(self.sums, step, self.run.seeds, self.run.run_dirs)
 
     def write_rows(self, step: int) -> None:
+        self._fold()
         now = time.perf_counter()
         sps = (step - self.interval_step) / max(now - self.interval_start, 1e-9)
         self.interval_start, self.interval_step = now, step
