@@ -17,6 +17,9 @@ the same order as the eager update (`update_noise_shapes`), so both paths see th
 Numerics differ only by fp32 rounding (fused kernels sum in another order); the tests hold
 100 updates of both paths within a stated tolerance. The optimizer state is `LeanAdam`'s, so
 a checkpoint of either path resumes in the other.
+
+A process's first update loads the compiled step that an earlier process saved (`_runner`,
+keyed by `precompile_key`), so a warm start skips Dynamo's trace (docs/choices.md).
 """
 
 from __future__ import annotations
