@@ -201,3 +201,27 @@ def test_check_env_id_errors_are_one_line(env_id, expected):
     assert "\n" not in message
     assert expected in message
     assert caught.value.field == "env"
+
+
+def test_rk4_meter_keeps_the_whole_mj_step_when_forward_inverse_comparison_is_on():
+    """With mjENBL_FWDINV mj_step does more than its split parts, so the meter keeps it: the
+    dynamics stay bit-identical to the plain env, and the energy equals the split path's."""
+    flag = mujoco.mjtEnableBit.mjENBL_FWDINV
+    plain, compared = gym.make("Hopper-v5"), gym.make("Hopper-v5")
+    plain.unwrapped.model.opt.enableflags |= flag
+    compared.unwrapped.model.opt.enableflags |= flag
+    compared = EnergyMeter(compared)
+    split = make_env("Hopper-v5")
+    assert not compared._split_rk4 and split._split_rk4
+    for env in (plain, compared, split):
+        env.reset(seed=SEED)
+    for action in _actions(plain, 30, seed=4):
+        obs_p, *_ = plain.step(action)
+        obs_c, _, terminated, _, info_c = compared.step(action)
+        _, _, _, _, info_s = split.step(action)
+        assert np.array_equal(obs_p, obs_c)
+        assert info_c["energy"] == pytest.approx(info_s["energy"], rel=1e-12)
+        if terminated:
+            break
+    for env in (plain, compared, split):
+        env.close()
