@@ -2,12 +2,14 @@
 
 For each method and update path (eager, fused): the median time of one update at Hopper-v5
 sizes (obs 11, act 3, 2x256 MLPs, batch 256) from random batches, and a torch.profiler
-breakdown of the same updates by op. The matmul floor is the time of the update's matmuls
-alone: every bmm/baddbmm/mm/addmm call the eager update makes (recorded with its shapes by
-a dispatch hook), replayed back to back in a loop of their own, the best of 50 loops. Its
-ratio to the update time is the figure issue 20 asks for (target <= 1.5x). The fused graph
-can come in below it: Inductor computes the smallest matmuls (the critic's 1-wide output,
-the 14-wide input layers) inside its own fused loops, which the replay runs as matmul calls.
+breakdown of the same updates by op, and of their matmuls by shape, each shape's GFLOP/s
+beside a hot 256^3 GEMM timed in the same invocation. The matmul floor is the time of the
+update's matmuls alone: every bmm/baddbmm/mm/addmm call the eager update makes (recorded
+with its shapes by a dispatch hook), replayed back to back in a loop of their own, the best
+of 50 loops. Its ratio to the update time is the figure issue 20 asks for (target <= 1.5x).
+The fused graph can come in below it: Inductor computes the smallest matmuls (the critic's
+1-wide output, the 14-wide input layers) inside its own fused loops, which the replay runs
+as matmul calls.
 
     python benchmarks/profile_update.py --algos sac cprl --paths eager fused
     python benchmarks/profile_update.py --algos cprl --paths eager --top 25
@@ -101,15 +103,48 @@ def matmul_floor(agent, batch, streams, repeats: int) -> tuple[float, int, float
     return min(times), len(rec.calls), flop / 1e9  # a floor: the best of the repeats
 
 
-def op_table(agent, batches, streams, top: int) -> list[dict]:
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
+def op_table(agent, batches, streams, top: int) -> tuple[list[dict], list[dict]]:
+    """The top ops by self time per update, and the matmuls among them by shape."""
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
         time_updates(agent, batches, streams)
     n = len(batches)
     rows = [{"op": e.key, "self_ms_per_update": e.self_cpu_time_total / 1e3 / n,
              "calls_per_update": e.count / n}
             for e in prof.key_averages()]
     rows.sort(key=lambda r: -r["self_ms_per_update"])
-    return rows[:top]
+    return rows[:top], matmul_shapes(prof, n)
+
+
+def matmul_shapes(prof, n: int) -> list[dict]:
+    """Matmul time per update by shape (members x M x K x N) and its GFLOP/s: where the
+    update's matmul time goes, to set beside a 256^3 GEMM timed in the same invocation."""
+    rows = []
+    for e in prof.key_averages(group_by_input_shape=True):
+        name = f"aten.{e.key.split('::')[-1]}.default"
+        if name not in MATMULS or not e.input_shapes:
+            continue
+        shapes = e.input_shapes[1:3] if name in ADD_FIRST else e.input_shapes[:2]
+        (*members, m, k), n_out = shapes[0], shapes[1][-1]
+        members = members[0] if members else 1
+        ms = e.self_cpu_time_total / 1e3 / n
+        flop = 2.0 * members * m * k * n_out * e.count / n
+        rows.append({"op": e.key, "shape": f"{members}x{m}x{k}x{n_out}",
+                     "calls_per_update": e.count / n, "ms_per_update": ms,
+                     "gflop_per_s": flop / (ms * 1e6) if ms else 0.0})
+    rows.sort(key=lambda r: -r["ms_per_update"])
+    return rows
+
+
+def gemm_rate(size: int = 256, loops: int = 500) -> float:
+    """GFLOP/s of a hot size^3 GEMM (the same operands every call): best of 5."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    best = float("inf")
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(loops):
+            a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2.0 * size ** 3 * loops / best / 1e9
 
 
 def main(argv=None) -> int:
@@ -160,10 +195,12 @@ def main(argv=None) -> int:
             if floor is None:  # the eager update's matmuls (the fused graph calls the same)
                 ref, _ = make_agent(algo, False, args.batch, args.seeds)
                 floor = matmul_floor(ref, batches[0], streams, 50)
-            ops = op_table(agent, batches[args.warmup:args.warmup + 50], streams, args.top)
+            ops, shapes = op_table(agent, batches[args.warmup:args.warmup + 50], streams,
+                                   args.top)
             row = {"algo": algo, "path": path, "update_ms": update_ms,
                    "matmul_floor_ms": floor[0] * 1e3, "matmuls": floor[1],
-                   "gflop": floor[2], "x_floor": update_ms / (floor[0] * 1e3), "ops": ops}
+                   "gflop": floor[2], "x_floor": update_ms / (floor[0] * 1e3), "ops": ops,
+                   "matmul_shapes": shapes}
             out["results"].append(row)
             print(f"\n{algo} ({path}): {update_ms:.2f} ms per update, matmul floor "
                   f"{floor[0] * 1e3:.2f} ms ({floor[1]} matmuls, {floor[2]:.3f} GFLOP): "
@@ -172,6 +209,13 @@ def main(argv=None) -> int:
             for r in ops:
                 print(f"| {r['op']} | {r['self_ms_per_update']:.3f} | "
                       f"{r['calls_per_update']:.1f} |")
+            print("\n| matmul | shape | calls / update | ms / update | GFLOP/s |\n"
+                  "| --- | --- | --- | --- | --- |")
+            for r in shapes:
+                print(f"| {r['op']} | {r['shape']} | {r['calls_per_update']:.1f} | "
+                      f"{r['ms_per_update']:.3f} | {r['gflop_per_s']:.1f} |")
+    out["gemm_256_gflop_per_s"] = gemm_rate()
+    print(f"\nA hot 256^3 GEMM: {out['gemm_256_gflop_per_s']:.1f} GFLOP/s")
     print(f"\n{out['cpu']}, {args.threads} threads, torch {torch.__version__}")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1))
