@@ -66,6 +66,8 @@ def main(argv=None) -> int:
     p.add_argument("--json")
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if min(args.threads) < 1:
+        p.error(f"--threads: every count must be at least 1, got {min(args.threads)}")
     if args.worker:
         print(json.dumps(measure(args.worker)))
         return 0

@@ -29,3 +29,15 @@ def test_a_wrong_product_is_caught(monkeypatch):
         assert "disagree on 256x256x256" in str(e)
     else:
         raise AssertionError("a product that differs was not caught")
+
+
+def test_a_thread_count_below_one_is_refused_by_name(capsys, tmp_path):
+    out = tmp_path / "g.json"
+    try:
+        gemm_libraries.main(["--threads", "0", "--json", str(out)])
+    except SystemExit as e:
+        assert e.code == 2
+    else:
+        raise AssertionError("--threads 0 was accepted")
+    assert "--threads: every count must be at least 1, got 0" in capsys.readouterr().err
+    assert not out.exists()
