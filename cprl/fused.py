@@ -166,6 +166,15 @@ def _source_digest(agent) -> str:
     return digest.hexdigest()
 
 
+def inductor_options(device: torch.device) -> dict:
+    """Inductor settings of the fused step. On the CPU, its C++ wrapper (`cpp_wrapper`): the
+    graph's kernels and its wrapper build as one C++ file, with one load of the precompiled
+    header and one link instead of one per kernel, so a cold first update takes 16-19% less
+    (cprl 30-32 s against 34-38 s, sac 16-18 against 19-21, Zen 2 EPYC; docs/performance.md,
+    issue 29). The kernels, and so the numbers, are the same; an update is as fast."""
+    return {"cpp_wrapper": True} if device.type == "cpu" else {}
+
+
 def precompile_key(agent, layout) -> str:
     """What the compiled step depends on: the method, its graph's config constants, the
     sizes, the batch layout, the thread count Inductor's kernels are built for, the CPU's
@@ -181,6 +190,7 @@ def precompile_key(agent, layout) -> str:
             "layout": [[list(shape), list(stride)] for shape, stride in layout],
             "threads": torch.get_num_threads(), "cpu_isa": sorted(cpu_vec_isa.x86_isa_checker()),
             "inductor": inductor_config.save_config_portable(),
+            "inductor_options": inductor_options(agent.device),
             "machine": platform.machine(), "torch": torch.__version__,
             "python": sys.version, "sources": _source_digest(agent)}
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
@@ -216,8 +226,10 @@ class FusedUpdate:
                      g["step_counts"]) for g in optim.groups]
         self.state = (side(self.critic_optim), side(self.actor_optim),
                       [p.detach() for p in agent._target_params])
+        self.inductor_options = inductor_options(agent.device)
         with collector_paused():  # torch.compile imports Dynamo and Inductor
-            self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False)
+            self.compiled = torch.compile(self.step, fullgraph=True, dynamic=False,
+                                          options=self.inductor_options)
             settle_vec_isa_probe()
         self.runners = {}  # batch layout -> the step to call, ready (see `_runner`)
 
