@@ -403,3 +403,16 @@ def test_the_precompile_key_changes_with_the_graphs_constants_only():
     assert precompile_key(get("sac")(make_config("sac", "Hopper-v5", 0, 1000, {
         "hidden_size": HIDDEN, "fused_update": True}), OBS, ACT, [0], CPU),
         (((1, 32, 11), (352, 11, 1)),)) != base  # another batch layout
+
+
+def test_the_cpu_step_uses_inductors_cpp_wrapper_and_its_key_says_so(monkeypatch):
+    assert fused_module.inductor_options(CPU) == {"cpp_wrapper": True}
+    assert fused_module.inductor_options(torch.device("cuda")) == {}
+    layout = (((1, 16, 11), (176, 11, 1)),)
+    cfg = make_config("sac", "Hopper-v5", 0, 1000, {"hidden_size": HIDDEN,
+                                                    "fused_update": True})
+    agent = get("sac")(cfg, OBS, ACT, [cfg.seed], CPU)
+    base = precompile_key(agent, layout)
+    # A step saved under other Inductor options (the Python wrapper) is another file.
+    monkeypatch.setattr(fused_module, "inductor_options", lambda device: {})
+    assert precompile_key(agent, layout) != base
