@@ -169,9 +169,10 @@ def _source_digest(agent) -> str:
 def inductor_options(device: torch.device) -> dict:
     """Inductor settings of the fused step. On the CPU, its C++ wrapper (`cpp_wrapper`): the
     graph's kernels and its wrapper build as one C++ file, with one load of the precompiled
-    header and one link instead of one per kernel, so a cold first update takes 16-19% less
-    (cprl 30-32 s against 34-38 s, sac 16-18 against 19-21, Zen 2 EPYC; docs/performance.md,
-    issue 29). The kernels, and so the numbers, are the same; an update is as fast."""
+    header and one link instead of one per kernel: a cold first update took 7-17% less and a
+    third less CPU on a 2-core Zen 2 EPYC (cprl 27-30 s against 31-32 s, sac 18-20 against
+    20-23; docs/performance.md, issue 29). The kernels, and so the numbers, are the same, and
+    an update is as fast."""
     return {"cpp_wrapper": True} if device.type == "cpu" else {}
 
 
