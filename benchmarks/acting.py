@@ -15,6 +15,12 @@ cprl's energy meter (`cprl.envs.make_env`), without it (`gym.make`), and its phy
 (`mujoco.mj_step` for the env's frame_skip substeps).
 
     python benchmarks/acting.py --algos sac cprl --json acting.json
+    python benchmarks/acting.py --in-loop     # each act between an env step and an update
+
+`--in-loop` times each act where the trainer makes it: after a fused update (Hopper-v5
+sizes, random batches) and an env step, in blocks of 100 steps, the variants taking turns
+block by block (`--rounds` blocks each). An update touches megabytes of parameters, Adam
+moments and activations, so the act finds the caches cold.
 
 Milliseconds per call, the median of `--rounds` rounds of `--calls` calls, the variants of
 each round one after the other.
@@ -156,6 +162,59 @@ def acting(algo: str, env: str, calls: int, rounds: int) -> dict:
             "compile_s": compile_s, "max_abs_diff_to_eager": diffs}
 
 
+def acting_in_loop(algo: str, env_id: str, rounds: int, block: int = 100) -> dict:
+    from profile_update import make_agent, random_batches
+
+    from cprl.envs import make_env
+    from cprl.rng import SeedStreams
+
+    env = make_env(env_id)
+    agent = make_agent(algo, True, 256, 1, env=env_id, obs=env.observation_space.shape[0],
+                       act=env.action_space.shape[0])[0]
+    actors, act_dim = Actors(agent), env.action_space.shape[0]
+    streams = SeedStreams([0], torch.device("cpu"))
+    batches = random_batches(1, 256, 20, obs=env.observation_space.shape[0], act=act_dim)
+    latent_dim = agent.latent_noise_dim()
+    state = {"obs": np.asarray(env.reset(seed=0)[0], np.float32)[None]}
+
+    def eager():  # cprl.train._choose_actions
+        obs_t = torch.as_tensor(state["obs"]).unsqueeze(1)
+        with torch.inference_mode():
+            return agent.act(obs_t, streams).squeeze(1).cpu().numpy()
+
+    def compiled():
+        latent = streams.normal(1, latent_dim) if latent_dim else None
+        return actors.compiled(torch.as_tensor(state["obs"]).unsqueeze(1), latent,
+                               streams.normal(1, act_dim)).squeeze(1).numpy()
+
+    def numpy_():
+        latent = streams.normal(1, latent_dim).numpy() if latent_dim else None
+        return actors.numpy(state["obs"][:, None], latent,
+                            streams.normal(1, act_dim).numpy())[:, 0]
+
+    variants = {"eager": eager, "compiled": compiled, "numpy": numpy_}
+    for call in variants.values():
+        call()
+    for i in range(30):  # the fused update's compile (or load), and a warm-up
+        agent.update(batches[i % 20], streams)
+    ms = {name: [] for name in variants}
+    for _ in range(rounds):
+        for name, call in variants.items():
+            total = 0.0
+            for i in range(block):
+                start = time.perf_counter()
+                action = call()
+                total += time.perf_counter() - start
+                obs, _, terminated, truncated, _ = env.step(action[0])
+                if terminated or truncated:
+                    obs, _ = env.reset()
+                state["obs"] = np.asarray(obs, np.float32)[None]
+                agent.update(batches[i % 20], streams)
+            ms[name].append(total / block * 1e3)
+    return {"ms": ms, "median_ms": {k: statistics.median(v) for k, v in ms.items()},
+            "block": block}
+
+
 def env_steps(env_id: str, calls: int, rounds: int) -> dict:
     import gymnasium as gym
     import mujoco
@@ -199,6 +258,8 @@ def main(argv=None) -> int:
     p.add_argument("--calls", type=int, default=3000)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--in-loop", action="store_true",
+                   help="time each act after an env step and a fused update")
     p.add_argument("--json")
     args = p.parse_args(argv)
     for name in ("calls", "rounds", "threads"):
@@ -211,7 +272,18 @@ def main(argv=None) -> int:
     print(f"{cpu_model()}, torch {torch.__version__}, {args.threads} thread(s), {args.env}")
     out = {"meta": {**code_version(), "cpu": cpu_model(), "torch": torch.__version__,
                     "threads": args.threads, "env": args.env, "calls": args.calls,
-                    "rounds": args.rounds}, "acting": {}}
+                    "rounds": args.rounds, "in_loop": args.in_loop}, "acting": {}}
+    if args.in_loop:
+        for algo in args.algos:
+            r = out["acting"][algo] = acting_in_loop(algo, args.env, args.rounds)
+            m = r["median_ms"]
+            print(f"{algo} act in the loop, ms per call (median of {args.rounds} blocks of "
+                  f"{r['block']}): eager {m['eager']:.3f}, compiled {m['compiled']:.3f}, "
+                  f"numpy {m['numpy']:.3f}", flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(out, f, indent=1)
+        return 0
     for algo in args.algos:
         r = out["acting"][algo] = acting(algo, args.env, args.calls, args.rounds)
         m = r["median_ms"]
