@@ -161,7 +161,9 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--inductor", action="append", default=[], metavar="KEY=VALUE",
                    help="a torch._inductor.config setting for the fused path (true/false, "
-                   "numbers and strings as written)")
+                   "numbers and strings as written); the fused step's own options "
+                   "(cprl.fused.inductor_options, e.g. cpp_wrapper) take precedence: "
+                   "benchmarks/inductor_ab.py sets those")
     p.add_argument("--json", default="benchmarks/out/profile_update.json")
     args = p.parse_args(argv)
     import torch._inductor.config as inductor_config
