@@ -297,6 +297,10 @@ def add_floors(table: dict, args, steps: int, rates: list[dict], gflops: dict) -
         row["x_floor"] = row["process_s"] / row["floor_s"]
         row["floor_parts"] = {"update_gflop": flop, "gemm_gflops": gemm,
                               "env_step_ms": env_ms, "updates": updates}
+        # What a ratio over a peer asks of the floor ratio: at the peer's time, the run would
+        # be this many times its own floor (issue 29's targets over SBX, read off directly).
+        row["x_floor_at_peer_time"] = {peer: table[peer]["process_s"] / row["floor_s"]
+                                       for peer in PEER_NAMES.values() if peer in table}
 
 
 def median(values):
@@ -377,6 +381,16 @@ def markdown(table: dict, steps: int, args) -> str:
                   f"{parts['env_step_ms']:.3f} ms; GFLOP per update: "
                   + ", ".join(f"{a} {g:.3f}" for a, g in sorted(args.gflops.items())
                               if g is not None) + "."]
+    at_peer = {}  # one line per peer: the floor ratio of each method's floor at its time
+    for row in table.values():
+        for peer, ratio in (row.get("x_floor_at_peer_time") or {}).items():
+            at_peer.setdefault(peer, {})[row["algo_for_floor"]] = ratio
+    for peer, ratios in at_peer.items():
+        lines += ["",
+            f"At {peer}'s time ({table[peer]['process_s']:.1f} s) a run is "
+            + ", ".join(f"{r:.2f}× the {a} floor" for a, r in sorted(ratios.items()))
+            + f"; to be x times as fast as {peer}, a run must come within that ratio / x of "
+            "its floor."]
     compiled = {n: r for n, r in table.items() if r["cold_process_s"] is not None}
     if compiled:
         lines += ["", "Compilation (cold: an empty cache folder; warm: one an earlier run filled):",

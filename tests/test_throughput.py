@@ -67,6 +67,10 @@ def test_the_floor_is_matmul_flops_at_the_best_gemm_rate_plus_the_env_steps():
     assert f"| sac | 40.0 | 2.00× | 0.10 | 100.0 | {floor:.1f} | {40.0 / floor:.2f}× |" in text
     assert "| lzsac | 90.0 | 0.89× | 0.10 | 100.0 | – | – |" in text
     assert "at 100.0 GFLOP/s" in text
+    # the floor ratio a run would have at a peer's time: sb3_sac's 80 s over sac's floor
+    assert table["sac"]["x_floor_at_peer_time"] == {"sb3_sac": pytest.approx(80.0 / floor)}
+    assert "lzsac" not in text.split("At sb3_sac's time")[1]  # no floor, not listed
+    assert f"At sb3_sac's time (80.0 s) a run is {80.0 / floor:.2f}× the sac floor" in text
 
 
 def test_the_clock_splits_the_first_update_from_the_later_ones():
