@@ -112,6 +112,33 @@ def time_ms(call, calls: int) -> float:
     return (time.perf_counter() - start) / calls * 1e3
 
 
+def act_calls(agent, actors: Actors, streams, current_obs) -> dict:
+    """The three ways to act on `current_obs()` ([1, 1, obs] float32), each drawing its
+    standard normals from `streams` as the trainer does: {name: call returning [1, act]}."""
+    latent_dim, act_dim = agent.latent_noise_dim(), agent.act_dim
+
+    def noise():
+        latent = streams.normal(1, latent_dim) if latent_dim else None
+        return latent, streams.normal(1, act_dim)
+
+    def eager():  # cprl.train._choose_actions
+        obs_t = torch.as_tensor(current_obs()[0]).unsqueeze(1)
+        with torch.inference_mode():
+            return agent.act(obs_t, streams).squeeze(1).cpu().numpy()
+
+    def compiled():
+        latent, action = noise()
+        return actors.compiled(torch.as_tensor(current_obs()), latent,
+                               action).squeeze(1).numpy()
+
+    def numpy_():
+        latent, action = noise()
+        return actors.numpy(current_obs(), None if latent is None else latent.numpy(),
+                            action.numpy())[:, 0]
+
+    return {"eager": eager, "compiled": compiled, "numpy": numpy_}
+
+
 def acting(algo: str, env: str, calls: int, rounds: int) -> dict:
     from cprl.envs import make_env
     from cprl.registry import get, make_config
@@ -125,29 +152,9 @@ def acting(algo: str, env: str, calls: int, rounds: int) -> dict:
     actors = Actors(agent)
     streams = SeedStreams([0], torch.device("cpu"))
     obs = np.random.default_rng(0).standard_normal((1, 1, obs_dim)).astype(np.float32)
-    latent_dim = agent.latent_noise_dim()
-
-    def noise():
-        latent = streams.normal(1, latent_dim) if latent_dim else None
-        return latent, streams.normal(1, act_dim)
-
-    def eager():  # cprl.train._choose_actions
-        obs_t = torch.as_tensor(obs[0]).unsqueeze(1)
-        with torch.inference_mode():
-            return agent.act(obs_t, streams).squeeze(1).cpu().numpy()
-
-    def compiled():
-        latent, action = noise()
-        return actors.compiled(torch.as_tensor(obs), latent, action).squeeze(1).numpy()
-
-    def numpy_():
-        latent, action = noise()
-        return actors.numpy(obs, None if latent is None else latent.numpy(),
-                            action.numpy())[:, 0]
-
-    variants = {"eager": eager, "compiled": compiled, "numpy": numpy_}
+    variants = act_calls(agent, actors, streams, lambda: obs)
     start = time.perf_counter()
-    compiled()
+    variants["compiled"]()
     compile_s = time.perf_counter() - start
     for call in variants.values():
         time_ms(call, 300)
@@ -155,9 +162,9 @@ def acting(algo: str, env: str, calls: int, rounds: int) -> dict:
     for _ in range(rounds):
         for name, call in variants.items():
             ms[name].append(time_ms(call, calls))
-    latent, action = noise()
-    diffs = same_actions(actors, obs, None if latent is None else latent.numpy(),
-                         action.numpy())
+    latent_dim = agent.latent_noise_dim()
+    latent = streams.normal(1, latent_dim).numpy() if latent_dim else None
+    diffs = same_actions(actors, obs, latent, streams.normal(1, act_dim).numpy())
     return {"ms": ms, "median_ms": {k: statistics.median(v) for k, v in ms.items()},
             "compile_s": compile_s, "max_abs_diff_to_eager": diffs}
 
@@ -169,30 +176,13 @@ def acting_in_loop(algo: str, env_id: str, rounds: int, block: int = 100) -> dic
     from cprl.rng import SeedStreams
 
     env = make_env(env_id)
-    agent = make_agent(algo, True, 256, 1, env=env_id, obs=env.observation_space.shape[0],
-                       act=env.action_space.shape[0])[0]
-    actors, act_dim = Actors(agent), env.action_space.shape[0]
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    agent = make_agent(algo, True, 256, 1, env=env_id, obs=obs_dim, act=act_dim)[0]
+    actors = Actors(agent)
     streams = SeedStreams([0], torch.device("cpu"))
-    batches = random_batches(1, 256, 20, obs=env.observation_space.shape[0], act=act_dim)
-    latent_dim = agent.latent_noise_dim()
-    state = {"obs": np.asarray(env.reset(seed=0)[0], np.float32)[None]}
-
-    def eager():  # cprl.train._choose_actions
-        obs_t = torch.as_tensor(state["obs"]).unsqueeze(1)
-        with torch.inference_mode():
-            return agent.act(obs_t, streams).squeeze(1).cpu().numpy()
-
-    def compiled():
-        latent = streams.normal(1, latent_dim) if latent_dim else None
-        return actors.compiled(torch.as_tensor(state["obs"]).unsqueeze(1), latent,
-                               streams.normal(1, act_dim)).squeeze(1).numpy()
-
-    def numpy_():
-        latent = streams.normal(1, latent_dim).numpy() if latent_dim else None
-        return actors.numpy(state["obs"][:, None], latent,
-                            streams.normal(1, act_dim).numpy())[:, 0]
-
-    variants = {"eager": eager, "compiled": compiled, "numpy": numpy_}
+    batches = random_batches(1, 256, 20, obs=obs_dim, act=act_dim)
+    state = {"obs": np.asarray(env.reset(seed=0)[0], np.float32)[None, None]}
+    variants = act_calls(agent, actors, streams, lambda: state["obs"])
     for call in variants.values():
         call()
     for i in range(30):  # the fused update's compile (or load), and a warm-up
@@ -208,7 +198,7 @@ def acting_in_loop(algo: str, env_id: str, rounds: int, block: int = 100) -> dic
                 obs, _, terminated, truncated, _ = env.step(action[0])
                 if terminated or truncated:
                     obs, _ = env.reset()
-                state["obs"] = np.asarray(obs, np.float32)[None]
+                state["obs"] = np.asarray(obs, np.float32)[None, None]
                 agent.update(batches[i % 20], streams)
             ms[name].append(total / block * 1e3)
     return {"ms": ms, "median_ms": {k: statistics.median(v) for k, v in ms.items()},

@@ -34,17 +34,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def parse_setting(item: str) -> tuple[str, object]:
-    """KEY=VALUE, with true/false and integers typed; ValueError without "="."""
-    key, sep, value = item.partition("=")
-    if not sep or not key:
-        raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-    typed = {"true": True, "false": False}.get(value.lower(), value)
-    if isinstance(typed, str) and typed.lstrip("-").isdigit():
-        typed = int(typed)
-    return key, typed
-
-
 def make(algo: str, variant: str, overrides: dict, threads: int):
     """A fused agent whose step is built with base's options, or with base's plus
     `overrides` (the variant)."""
@@ -128,10 +117,12 @@ def main(argv=None) -> int:
     p.add_argument("--worker", choices=["cold", "update"], help=argparse.SUPPRESS)
     p.add_argument("--variant", choices=["base", "variant"], help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    from profile_update import parse_setting
+
     try:
         overrides = dict(parse_setting(s) for s in args.settings)
     except ValueError as err:
-        p.error(str(err))
+        p.error(f"--set: {err}")
     if not overrides:
         p.error("--set: give at least one KEY=VALUE for the variant")
     for name in ("cold_pairs", "blocks", "block", "threads"):

@@ -39,6 +39,17 @@ MATMULS = {"aten.bmm.default", "aten.baddbmm.default", "aten.mm.default",
 ADD_FIRST = {"aten.baddbmm.default", "aten.addmm.default"}
 
 
+def parse_setting(item: str) -> tuple[str, object]:
+    """An Inductor setting KEY=VALUE, true/false and integers typed; ValueError without "="."""
+    key, sep, value = item.partition("=")
+    if not sep or not key:
+        raise ValueError(f"expected KEY=VALUE, got {item!r}")
+    typed = {"true": True, "false": False}.get(value.lower(), value)
+    if isinstance(typed, str) and typed.lstrip("-").isdigit():
+        typed = int(typed)
+    return key, typed
+
+
 def make_agent(algo: str, fused: bool, batch: int, k: int, env: str = "Hopper-v5",
                obs: int = OBS, act: int = ACT, settings: dict | None = None):
     from cprl.registry import get, make_config
@@ -169,10 +180,10 @@ def main(argv=None) -> int:
     import torch._inductor.config as inductor_config
 
     for item in args.inductor:
-        key, _, value = item.partition("=")
-        typed = {"true": True, "false": False}.get(value.lower(), value)
-        if isinstance(typed, str) and typed.lstrip("-").isdigit():
-            typed = int(typed)
+        try:
+            key, typed = parse_setting(item)
+        except ValueError as err:
+            p.error(f"--inductor: {err}")
         setattr(inductor_config, key, typed)
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)

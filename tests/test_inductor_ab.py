@@ -8,16 +8,17 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import inductor_ab  # noqa: E402
+from profile_update import parse_setting  # noqa: E402
 
 import cprl.fused as fused  # noqa: E402
 
 
 def test_settings_are_typed_and_a_setting_without_a_value_is_refused():
-    assert inductor_ab.parse_setting("cpp_wrapper=false") == ("cpp_wrapper", False)
-    assert inductor_ab.parse_setting("compile_threads=4") == ("compile_threads", 4)
-    assert inductor_ab.parse_setting("a.b=x") == ("a.b", "x")
+    assert parse_setting("cpp_wrapper=false") == ("cpp_wrapper", False)
+    assert parse_setting("compile_threads=4") == ("compile_threads", 4)
+    assert parse_setting("a.b=x") == ("a.b", "x")
     with pytest.raises(ValueError, match="expected KEY=VALUE"):
-        inductor_ab.parse_setting("cpp_wrapper")
+        parse_setting("cpp_wrapper")
 
 
 def test_only_the_variant_is_built_with_the_overrides_and_base_is_left_as_it_was():
